@@ -1,0 +1,41 @@
+# Everything runs inside .venv, built with Python 3.11 from the project's own files.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
+
+.PHONY: venv demo test lint bench clean system-deps check-gl
+
+venv: $(STAMP)
+
+$(STAMP): setup.cfg pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/demo.sh
+
+test: $(STAMP) check-gl
+	$(BIN)/ruff check doppler_cli tests bench
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/ltl.py
+
+clean:
+	rm -rf $(VENV) runs build *.egg-info
+
+# Headless MuJoCo rendering needs these Debian packages (EGL, with OSMesa as the fallback).
+system-deps:
+	apt-get update -qq && apt-get install -y -qq $(GL_PACKAGES) >/dev/null
+
+check-gl:
+	@missing=""; for p in $(GL_PACKAGES); do \
+	  dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "warning: missing Debian packages for headless rendering:$$missing" >&2; \
+	  echo "  install them with: sudo apt-get install -y$$missing   (or: sudo make system-deps)" >&2; \
+	fi

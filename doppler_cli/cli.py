@@ -1,0 +1,86 @@
+"""The `doppler` console script: a click group with one thin command per stage.
+
+Conventions (DESIGN §2): data on stdout, logs and progress on stderr; exit 0 on success,
+1 when the work failed, 2 for bad usage or input with a one-line `doppler: error: ...`;
+`--debug` shows tracebacks.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from doppler_cli import __version__
+from doppler_cli.commands import COMMANDS
+from doppler_cli.console import State, err_console
+from doppler_cli.errors import DopplerError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, "--version", prog_name="doppler", message="%(prog)s %(version)s")
+@click.option("--debug", is_flag=True, help="Show full tracebacks and debug logs on stderr.")
+@click.option(
+    "--seed",
+    type=int,
+    default=None,
+    help="Default seed for every stage that draws random numbers (a stage's own --seed wins).",
+)
+@click.pass_context
+def cli(ctx: click.Context, debug: bool, seed: int | None) -> None:
+    """doppler: LTL instructions -> plans from offline robot data (DOPPLER, ICRA 2025).
+
+    Stages read and write artifacts (zarr/HDF5 datasets, JSON, JSON lines) and chain in
+    shell pipelines; see `doppler COMMAND --help` for each one.
+    """
+    ctx.obj = State(debug=debug, seed=seed)
+
+
+for _command in COMMANDS:
+    cli.add_command(_command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the CLI and map errors to exit codes and one-line messages."""
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    try:
+        cli.main(args=argv, prog_name="doppler", standalone_mode=False)
+    except click.exceptions.Exit as e:
+        return int(e.exit_code)
+    except click.Abort:
+        err_console().print("doppler: aborted", style="red", highlight=False)
+        return 130
+    except click.UsageError as e:
+        hint = f" (try 'doppler {e.ctx.command_path.split(' ', 1)[-1]} --help')" if e.ctx else ""
+        _error(f"{e.format_message()}{hint}" if e.ctx and e.ctx.parent else e.format_message())
+        return 2
+    except click.ClickException as e:
+        _error(e.format_message())
+        return e.exit_code
+    except DopplerError as e:
+        if debug:
+            err_console().print_exception()
+        _error(str(e))
+        return e.exit_code
+    except BrokenPipeError:
+        # `doppler plan ... | head` closes stdout early: not an error of ours.
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        err_console().print("doppler: interrupted", style="red", highlight=False)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the last line of defence prints one line
+        if debug:
+            err_console().print_exception()
+        _error(f"internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback)")
+        return 1
+    return 0
+
+
+def _error(message: str) -> None:
+    # One line, no markup interpretation: file names may contain brackets.
+    print(f"doppler: error: {message}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

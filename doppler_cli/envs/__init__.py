@@ -1,0 +1,1 @@
+"""Domains: Maze2d (MuJoCo), PushT (pymunk), quadruped (MuJoCo); see registry.make."""

@@ -1,0 +1,47 @@
+"""The CLI contract of DESIGN §2: exit codes, one-line errors, data on stdout only."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from doppler_cli import __version__
+
+
+def test_version(run_cli):
+    r = run_cli("--version")
+    assert r.code == 0
+    assert r.out.strip() == f"doppler {__version__}"
+
+
+def test_help_lists_registered_stages(run_cli):
+    r = run_cli("--help")
+    assert r.code == 0
+    for name in ("ltl-sample", "closure", "diff"):
+        assert name in r.out
+
+
+def test_every_command_documents_every_flag(run_cli):
+    from doppler_cli.cli import cli
+
+    for name, command in cli.commands.items():
+        assert command.help, f"{name} has no help text"
+        for param in command.params:
+            if param.param_type_name == "option":
+                assert param.help, f"{name} {param.opts} has no help"
+
+
+def test_unknown_command_is_usage_error(run_cli):
+    r = run_cli("no-such-stage")
+    assert r.code == 2
+    assert r.out == ""
+    assert r.err.startswith("doppler: error:")
+    assert len(r.err.strip().splitlines()) == 1
+
+
+def test_console_script_runs_as_subprocess():
+    res = subprocess.run(
+        [sys.executable, "-m", "doppler_cli.cli", "--version"], capture_output=True, text=True
+    )
+    assert res.returncode == 0
+    assert res.stdout.strip() == f"doppler {__version__}"
