@@ -22,8 +22,9 @@ class Schematic:
 
     Coordinates are the env's position coordinates (the obs dims named by the region spec).
     ``walls`` are axis-aligned boxes (cx, cy, hx, hy); ``polygons`` are extra shapes such as
-    PushT's goal T, as (name, (K, 2) array, BGR colour, filled).
-    ``x_down`` draws the first coordinate downwards (D4RL mazes use row = x).
+    PushT's goal T, as (name, (K, 2) array, RGB colour, filled).
+    ``x_down`` draws the first coordinate downwards (D4RL mazes use row = x); ``y_down``
+    draws the second coordinate downwards (PushT's pymunk/pygame coordinates).
     """
 
     bounds: tuple[float, float, float, float]
@@ -31,6 +32,7 @@ class Schematic:
     regions: RegionSpec
     polygons: list[tuple[str, np.ndarray, tuple[int, int, int], bool]] = field(default_factory=list)
     x_down: bool = False
+    y_down: bool = False
 
 
 class Env(ABC):
@@ -102,9 +104,11 @@ class Collector(ABC):
 
     @abstractmethod
     def episode(self, env: Env, rng: np.random.Generator, max_steps: int) -> dict[str, np.ndarray]:
-        """Run one episode of at most ``max_steps`` steps from a fresh reset: arrays ``obs``
+        """Run one episode of at most ``max_steps`` steps: arrays ``obs``
         (T, obs_dim) float32, ``action`` (T, act_dim) float32, ``sim_state`` (T, S) float64,
-        where obs[t] and sim_state[t] are BEFORE action[t] is applied."""
+        where obs[t] and sim_state[t] are BEFORE action[t] is applied. A collector may chain
+        episodes (start where the last one ended, as D4RL's continuous maze2d stream does);
+        the first episode on an env starts from a reset."""
 
     @abstractmethod
     def settings(self) -> dict[str, Any]:

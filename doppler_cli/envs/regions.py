@@ -69,10 +69,12 @@ class Region:
 def _overlap(a: Region, b: Region) -> bool:
     ax0, ax1, ay0, ay1 = a.bounds()
     bx0, bx1, by0, by1 = b.bounds()
-    if ax1 < bx0 or bx1 < ax0 or ay1 < by0 or by1 < ay0:
+    # Touching (zero-area contact) is allowed: no state is in both interiors, and the D4RL
+    # maze2d-large squares p3 and p4 share a corner (inside a wall).
+    if ax1 <= bx0 or bx1 <= ax0 or ay1 <= by0 or by1 <= ay0:
         return False
     if a.kind == "circle" and b.kind == "circle":
-        return float(np.hypot(*(np.subtract(a.center, b.center)))) <= a.radius + b.radius  # type: ignore[operator]
+        return float(np.hypot(*(np.subtract(a.center, b.center)))) < a.radius + b.radius  # type: ignore[operator]
     if a.kind == "box" and b.kind == "box":
         return True
     box, circ = (a, b) if a.kind == "box" else (b, a)
@@ -80,7 +82,7 @@ def _overlap(a: Region, b: Region) -> bool:
     c = np.asarray(circ.center)
     lo = np.asarray(box.center) - np.asarray(box.half)
     hi = np.asarray(box.center) + np.asarray(box.half)
-    return float(np.linalg.norm(c - np.clip(c, lo, hi))) <= circ.radius  # type: ignore[operator]
+    return float(np.linalg.norm(c - np.clip(c, lo, hi))) < circ.radius  # type: ignore[operator]
 
 
 @dataclass(frozen=True)

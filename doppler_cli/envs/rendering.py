@@ -1,9 +1,9 @@
 """Off-screen MuJoCo rendering on headless machines.
 
-MuJoCo picks its GL backend from MUJOCO_GL when its rendering module first loads, so the
-choice is made here, before anything imports ``mujoco.Renderer``: EGL when it works (fast,
-no display), OSMesa as the software fallback, and a clear error naming the Debian packages
-when neither can create a context.
+MuJoCo picks its GL backend from MUJOCO_GL when it is first imported, so every module that
+needs mujoco gets it through ``import_mujoco()``, which makes the choice first: EGL when it
+works (fast, no display), OSMesa as the software fallback, and a clear error naming the
+Debian packages when neither can create a context.
 """
 
 from __future__ import annotations
@@ -56,12 +56,28 @@ def ensure_gl() -> str:
     )
 
 
+def import_mujoco():
+    """Import mujoco with the GL backend chosen first.
+
+    ``import mujoco`` loads its GL context module, which reads MUJOCO_GL once, so the backend
+    must be settled before the first import anywhere in the process. Without any off-screen
+    GL the simulator still works; rendering then raises ensure_gl's error naming the packages.
+    """
+    if "mujoco" not in sys.modules:
+        try:
+            ensure_gl()
+        except WorkError:
+            pass
+    import mujoco
+
+    return mujoco
+
+
 def make_renderer(model, height: int = 480, width: int = 480, shadows: bool = False):
     """A ``mujoco.Renderer`` for ``model``; shadows off by default (software GL renders
     roughly 400 frames/s without them and 30 with them)."""
     ensure_gl()
-    import mujoco
-
+    mujoco = import_mujoco()
     renderer = mujoco.Renderer(model, height=height, width=width)
     if not shadows:
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
