@@ -13,7 +13,7 @@ import click
 
 from doppler_cli import __version__
 from doppler_cli.commands import COMMANDS
-from doppler_cli.console import State, err_console
+from doppler_cli.console import State, err_console, set_invocation
 from doppler_cli.errors import DopplerError
 
 
@@ -43,8 +43,11 @@ for _command in COMMANDS:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the CLI and map errors to exit codes and one-line messages."""
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    set_invocation(["doppler", *(argv if argv is not None else sys.argv[1:])])
     try:
-        cli.main(args=argv, prog_name="doppler", standalone_mode=False)
+        # Without standalone mode click *returns* the code of a command's Exit instead of
+        # raising it (`doppler diff` exits 1 that way).
+        rv = cli.main(args=argv, prog_name="doppler", standalone_mode=False)
     except click.exceptions.Exit as e:
         return int(e.exit_code)
     except click.Abort:
@@ -74,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             err_console().print_exception()
         _error(f"internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback)")
         return 1
-    return 0
+    return rv if isinstance(rv, int) else 0
 
 
 def _error(message: str) -> None:

@@ -31,6 +31,19 @@ class State:
         return self.seed if self.seed is not None else default
 
 
+_INVOCATION: list[str] = []
+
+
+def set_invocation(argv: list[str]) -> None:
+    """Record the command line of this run (the CLI's, even when called in-process)."""
+    _INVOCATION[:] = argv
+
+
+def invocation() -> list[str]:
+    """The recorded command line, else ``sys.argv``; provenance stores it."""
+    return list(_INVOCATION) if _INVOCATION else list(sys.argv)
+
+
 @lru_cache(maxsize=1)
 def err_console() -> Console:
     """The stderr console every log line and bar goes to."""
@@ -39,7 +52,7 @@ def err_console() -> Console:
 
 def log(message: str, *, style: str | None = None) -> None:
     """One log line on stderr."""
-    err_console().print(message, style=style, markup=False)
+    err_console().print(message, style=style, markup=False, soft_wrap=True)
 
 
 def progress(*extra_columns: object) -> Progress:

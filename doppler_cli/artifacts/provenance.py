@@ -13,6 +13,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from doppler_cli.console import invocation
+
 from .jsonutil import to_jsonable
 
 PROVENANCE_SCHEMA = "doppler.provenance/1"
@@ -100,7 +102,7 @@ def make_provenance(
         "schema": PROVENANCE_SCHEMA,
         "tool": {"name": "doppler", "version": __version__},
         "git": dict(git_info()),
-        "argv": list(sys.argv if argv is None else argv),
+        "argv": list(invocation() if argv is None else argv),
         "seed": seed,
         "config": to_jsonable(config),
         "platform": platform_info(),

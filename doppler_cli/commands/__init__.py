@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+from doppler_cli.commands.closure import closure_command
+from doppler_cli.commands.collect import collect_command
 from doppler_cli.commands.diff import diff_command
+from doppler_cli.commands.label import label_command
+from doppler_cli.commands.ltl_sample import ltl_sample_command
 
-COMMANDS = [diff_command]
+# Pipeline order: data, tasks, learning, then tools.
+COMMANDS = [
+    collect_command,
+    label_command,
+    ltl_sample_command,
+    closure_command,
+    diff_command,
+]

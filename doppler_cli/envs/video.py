@@ -78,6 +78,10 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
             except StopIteration:
                 break
         writer.release()
+        # mkstemp makes the file private (0600); a video is an ordinary output.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         writer.release()
