@@ -45,6 +45,7 @@ from doppler_cli.envs import pusht_geometry as geom
 from doppler_cli.envs.base import Env, Schematic
 from doppler_cli.envs.pusht_collector import PushTCollector
 from doppler_cli.envs.regions import RegionSpec, circles
+from doppler_cli.envs.schematic import REGION_PALETTE
 
 WS = 512.0  # workspace size (DP's window_size)
 WALL_INNER = (7.0, 504.0)  # DP's wall segments at 5 and 506 with radius 2: the free interior
@@ -70,7 +71,8 @@ LIGHT_GRAY = (211, 211, 211)  # walls
 LIGHT_GREEN = (144, 238, 144)  # goal
 LIGHT_SLATE_GRAY = (119, 136, 153)  # block
 ROYAL_BLUE = (65, 105, 225)  # agent
-REGION_COLOURS = [(230, 126, 34), (155, 89, 182), (231, 76, 60), (22, 160, 133)]
+# The schematic's per-index palette, so render() and draw_schematic() colour p0..p3 alike.
+REGION_COLOURS = list(REGION_PALETTE[:4])
 
 _CT_AGENT, _CT_BLOCK, _CT_WALL = 1, 2, 3
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
