@@ -45,3 +45,18 @@ def test_console_script_runs_as_subprocess():
     )
     assert res.returncode == 0
     assert res.stdout.strip() == f"doppler {__version__}"
+
+
+def test_shard_option_parsing_and_slurm_defaults():
+    import pytest
+
+    from doppler_cli.commands._options import parse_shard, shard_from_environment
+    from doppler_cli.errors import InputError
+
+    assert parse_shard("3/8") == (3, 8)
+    for bad in ("8/8", "1/0", "a/b", "-1/4"):
+        with pytest.raises(InputError):
+            parse_shard(bad)
+    assert shard_from_environment({}) is None
+    env = {"SLURM_ARRAY_TASK_ID": "5", "SLURM_ARRAY_TASK_COUNT": "8", "SLURM_ARRAY_TASK_MIN": "1"}
+    assert shard_from_environment(env) == (4, 8)

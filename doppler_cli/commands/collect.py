@@ -6,7 +6,6 @@ videos of the first episodes and one JSON summary line on stdout.
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import time
@@ -20,7 +19,7 @@ from doppler_cli.artifacts import make_provenance, part_name, write_dataset
 from doppler_cli.artifacts.atomic import atomic_output, check_not_input, refuse_existing
 from doppler_cli.artifacts.dataset import backend_of, is_dataset_path
 from doppler_cli.artifacts.jsonl import dumps_record
-from doppler_cli.commands._options import seed_option, state
+from doppler_cli.commands._options import parse_shard, seed_option, shard_from_environment, state
 from doppler_cli.console import log, progress
 from doppler_cli.errors import InputError
 
@@ -34,43 +33,11 @@ DOMAIN_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 PART_FORMATS = {"zarr": ".zarr", "zarr.zip": ".zarr.zip", "h5": ".h5"}
 VIDEO_SIZE = 480  # pixels of the schematic's longer side in videos
-_SHARD = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
 
 
 def domain_of(env_id: str) -> str:
     """``maze2d-medium`` -> ``maze2d``."""
     return env_id.split("-", 1)[0]
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` -> (I, N) with 0 <= I < N; InputError otherwise."""
-    m = _SHARD.match(text)
-    if not m or int(m.group(2)) < 1 or not int(m.group(1)) < int(m.group(2)):
-        raise InputError(f"--shard {text!r}: expected I/N with 0 <= I < N (e.g. 0/4)")
-    return int(m.group(1)), int(m.group(2))
-
-
-def shard_from_environment(environ: os._Environ[str] | dict[str, str] | None = None
-                           ) -> tuple[int, int] | None:
-    """The shard of a SLURM array task: (TASK_ID - TASK_MIN, TASK_COUNT), or None outside one.
-
-    SLURM arrays may start at 1 (``--array=1-8``), so the index is taken relative to
-    ``SLURM_ARRAY_TASK_MIN`` when set.
-    """
-    env = os.environ if environ is None else environ
-    task, count = env.get("SLURM_ARRAY_TASK_ID"), env.get("SLURM_ARRAY_TASK_COUNT")
-    if task is None or count is None:
-        return None
-    try:
-        index = int(task) - int(env.get("SLURM_ARRAY_TASK_MIN", "0"))
-        n = int(count)
-    except ValueError as exc:
-        raise InputError(f"SLURM_ARRAY_TASK_ID={task!r} / SLURM_ARRAY_TASK_COUNT={count!r}: "
-                         "not integers") from exc
-    if not 0 <= index < n:
-        raise InputError(f"SLURM array task {task} (min {env.get('SLURM_ARRAY_TASK_MIN', '0')})"
-                         f" is outside 0..{n - 1}; pass --shard I/N explicitly")
-    return index, n
 
 
 def videos_dir(output: Path, shard: tuple[int, int] | None) -> Path:
