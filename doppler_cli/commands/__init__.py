@@ -7,6 +7,11 @@ from doppler_cli.commands.collect import collect_command
 from doppler_cli.commands.diff import diff_command
 from doppler_cli.commands.label import label_command
 from doppler_cli.commands.ltl_sample import ltl_sample_command
+from doppler_cli.commands.plan import plan_command
+from doppler_cli.commands.report import report_command
+from doppler_cli.commands.rollout import rollout_command
+from doppler_cli.commands.train_critic import train_critic_command
+from doppler_cli.commands.train_diffusion import train_diffusion_command
 
 # Pipeline order: data, tasks, learning, then tools.
 COMMANDS = [
@@ -14,5 +19,10 @@ COMMANDS = [
     label_command,
     ltl_sample_command,
     closure_command,
+    train_diffusion_command,
+    train_critic_command,
+    plan_command,
+    rollout_command,
+    report_command,
     diff_command,
 ]

@@ -1,0 +1,68 @@
+"""`doppler report RESULTS... -o REPORT_DIR`: the paper's tables and figures from rollouts.
+
+Thin: ``evaluation.metrics.load_results`` -> ``evaluation.report.write_report``; the tables go
+to stderr (rich), one JSON summary line to stdout.
+"""
+
+from __future__ import annotations
+
+import click
+
+from doppler_cli.commands._options import force_option
+
+
+@click.command("report")
+@click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=True))
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="Report directory to write: report.md, summary.json and the figures.")
+@click.option("--paper", is_flag=True,
+              help="Add the paper's figures (Tables I-IV) in a column and as diamonds on the "
+                   "satisfaction bars.")
+@click.option("--figures/--no-figures", default=True, show_default=True,
+              help="Draw the trajectory figures (the paper's Fig. 2) and satisfaction bars.")
+@force_option
+def report_command(results: tuple[str, ...], output: str, paper: bool, figures: bool,
+                   force: bool) -> None:
+    """Report RESULTS (rollout results datasets or shard part directories; any mix of
+    methods, envs, seeds and conditions) in the paper's Table I layout: env x method rows,
+    planning and rollout satisfaction on the train and test tasks as mean ± std over seeds,
+    failure rate and steps of successful episodes (Table IV), and satisfaction at the env's
+    D4RL episode limit. Shards and seeds of one configuration are pooled, so a report over
+    shards equals the report over the merged results.
+
+    Writes OUTPUT/report.md, OUTPUT/summary.json and PNG figures (trajectories over the scene,
+    satisfaction bars); prints the tables on stderr and one JSON line on stdout.
+    """
+    from doppler_cli.artifacts import make_provenance
+    from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
+    from doppler_cli.artifacts.jsonl import dumps_record
+    from doppler_cli.console import err_console
+    from doppler_cli.evaluation.metrics import load_results
+    from doppler_cli.evaluation.report import rich_tables, write_report
+
+    check_not_input(output, results)
+    refuse_existing(output, force)
+    sets = load_results(results)
+    provenance = make_provenance(argv=None, seed=None, config={"paper": paper,
+                                                               "figures": figures},
+                                 inputs=list(results))
+    provenance.pop("created", None)  # the report is a function of its inputs only
+    report, out = write_report(output, sets, paper=paper, figures=figures, force=force,
+                               provenance=provenance)
+    from rich.console import Console
+
+    # Wide tables: a log file or a pipe gets them unwrapped, a terminal at its own width.
+    base = err_console()
+    console = base if base.is_terminal else Console(stderr=True, highlight=False, width=200)
+    for table in rich_tables(report):
+        console.print(table)
+    rows = []
+    for g in report.groups:
+        row = {"env": g.env_id, "method": g.label, "condition": g.condition}
+        for split in report.splits:
+            s = g.summary(split)
+            row[split] = {"planning": s["plan_sat"]["mean"], "rollout": s["roll_sat"]["mean"],
+                          "seeds": s["roll_sat"]["seeds"]}
+        rows.append(row)
+    click.echo(dumps_record({"output": str(out), "report": str(out / "report.md"),
+                             "summary": str(out / "summary.json"), "groups": rows}))

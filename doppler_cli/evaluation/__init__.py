@@ -1,0 +1,2 @@
+"""Evaluation: metrics, report tables and figures (the critic map of ``train-critic
+--preview`` lives in :mod:`.critic_map`)."""

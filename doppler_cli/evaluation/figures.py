@@ -1,0 +1,188 @@
+"""Report figures (matplotlib, Agg backend): trajectories over the scene and satisfaction bars.
+
+* ``trajectories-<env>-<method>[-<condition>].png`` (the paper's Fig. 2): a grid of rollout
+  episodes drawn over the scene's schematic. Regions are coloured by their role for the task
+  at the start (amber: the first goal, green: later goals, red: avoid now); the path changes
+  colour each time the formula progresses (each goal reached), crosses mark perturbation
+  landing sites, and the panel title gives the task, the verdict and the steps. Episodes are
+  chosen deterministically: satisfied ones of distinct tasks first, then the others.
+* ``satisfaction.png``: planning and rollout satisfaction per method and split, mean ± std over
+  seeds as error bars, the paper's figures as diamonds when asked.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import Group, ResultSet
+
+__all__ = ["satisfaction_bars", "stage_segments", "trajectory_figures"]
+
+STAGE_COLORS = ((20, 20, 20), (0, 90, 200), (200, 0, 120), (0, 140, 70), (230, 100, 0))
+PANELS = 6
+_SPLIT_COLORS = {"train": ("#9ecae1", "#3182bd"), "test": ("#fdae6b", "#e6550d")}
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display, no GUI toolkit
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+
+
+def stage_segments(obs: np.ndarray, labels: np.ndarray, perturbed: np.ndarray,
+                   task: Any, propositions: Sequence[str]) -> list[tuple[np.ndarray, tuple]]:
+    """The path cut where φ progresses (a new colour per stage) and where a teleport landed
+    (no line across a teleport)."""
+    from .videos import formula_trace
+
+    trace = formula_trace(task, labels, propositions)
+    stage = np.zeros(len(obs), dtype=np.int64)
+    for t in range(1, len(obs)):
+        stage[t] = stage[t - 1] + (trace[t] is not trace[t - 1])
+    landed = {int(t) + 1 for t in np.flatnonzero(perturbed)}
+    out = []
+    start = 0
+    for t in range(1, len(obs) + 1):
+        if t == len(obs) or t in landed or stage[t] != stage[t - 1]:
+            # a stage change keeps the joining point in both pieces so the path stays whole
+            end = t + 1 if t < len(obs) and t not in landed else t
+            piece = obs[start:end]
+            if len(piece):
+                out.append((piece, STAGE_COLORS[int(stage[start]) % len(STAGE_COLORS)]))
+            start = t
+    return out
+
+
+def _pick(group: Group, n: int) -> list[tuple[ResultSet, int]]:
+    """Up to n episodes: satisfied ones of distinct tasks first, then failures."""
+    chosen: list[tuple[ResultSet, int]] = []
+    taken: set[tuple[int, int]] = set()
+    tasks: set[str] = set()
+    for want, quota in (("satisfied", n // 2), ("violated", n)):
+        for rs, i in group.sources:
+            if len(chosen) >= quota:
+                break
+            task = str(rs.meta["task"][i])
+            if str(rs.meta["verdict"][i]) == want and task not in tasks:
+                chosen.append((rs, i))
+                taken.add((id(rs), i))
+                tasks.add(task)
+    for rs, i in group.sources:  # fill up when there are few distinct tasks
+        if len(chosen) >= n:
+            break
+        if (id(rs), i) not in taken:
+            chosen.append((rs, i))
+            taken.add((id(rs), i))
+    return chosen[:n]
+
+
+def trajectory_figure(group: Group, path: Path) -> bool:
+    """One Fig. 2-like grid for a group; False when there is nothing to draw."""
+    from doppler_cli.envs.registry import make
+    from doppler_cli.envs.schematic import draw_schematic
+    from doppler_cli.ltl import parse
+
+    from .roles import region_roles
+
+    picks = _pick(group, PANELS)
+    if not picks:
+        return False
+    env = make(group.env_id)
+    try:
+        sch = env.schematic()
+        props = env.region_spec.propositions
+        plt = _plt()
+        cols = min(3, len(picks))
+        rows = -(-len(picks) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+        for ax in axes.flat:
+            ax.axis("off")
+        for ax, (rs, i) in zip(axes.flat, picks, strict=False):
+            ep = rs.episode(i)
+            task = parse(str(rs.meta["formula"][i]), props)
+            landed = [int(t) + 1 for t in np.flatnonzero(ep["perturbed"])
+                      if int(t) + 1 < len(ep["obs"])]
+            img = draw_schematic(
+                sch, size=360, roles=region_roles(task, task, props),
+                trajectories=stage_segments(ep["obs"], ep["labels"], ep["perturbed"], task,
+                                            props),
+                points=[(ep["obs"][landed], (200, 0, 200))] if landed else ())
+            ax.imshow(img)
+            verdict = str(rs.meta["verdict"][i])
+            ax.set_title(f"{rs.meta['task'][i]} #{int(rs.meta['start_index'][i])}\n{task}\n"
+                         f"{verdict}, {int(rs.meta['steps'][i])} steps",
+                         fontsize=8, color="#1a7f37" if verdict == "satisfied" else "#b42318")
+        fig.suptitle(f"{group.env_id} - {group.label} - {group.condition} (rollout; amber: "
+                     "first goal, green: later goals, red: avoid; the path changes colour at "
+                     "each progress; x: perturbation)", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 1, 0.96))  # room for the suptitle
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    finally:
+        env.close()
+    return True
+
+
+def trajectory_figures(report: Any, directory: Path) -> list[tuple[str, str]]:
+    """A trajectory figure per group; returns (title, file name) pairs."""
+    out = []
+    for g in report.groups:
+        cond = "" if g.condition == "nominal" else f"-{_slug(g.condition)}"
+        name = f"trajectories-{g.env_id}-{_slug(g.label)}{cond}.png"
+        if trajectory_figure(g, directory / name):
+            out.append((f"Trajectories: {g.env_id}, {g.label}, {g.condition}", name))
+    return out
+
+
+def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
+    """Grouped bars of planning/rollout satisfaction per group and split; returns the name."""
+    from .report import paper_numbers
+
+    plt = _plt()
+    groups = report.groups
+    splits = report.splits
+    width = 0.8 / max(1, 2 * len(splits))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.8 * len(groups) + 2), 3.8))
+    x = np.arange(len(groups))
+    k = 0
+    for split in splits:
+        light, dark = _SPLIT_COLORS.get(split, ("#cccccc", "#666666"))
+        for metric, colour, what in (("plan_sat", light, "planning"),
+                                     ("roll_sat", dark, "rollout")):
+            means, stds = [], []
+            for g in groups:
+                s = g.summary(split)[metric]
+                means.append(s["mean"] if s["mean"] is not None else np.nan)
+                stds.append(s["std"] if s["std"] is not None else 0.0)
+            pos = x - 0.4 + width * (k + 0.5)
+            ax.bar(pos, means, width, yerr=stds, color=colour, capsize=2,
+                   label=f"{split} {what}")
+            if paper:
+                pv = [paper_numbers(g.env_id, g.method, g.condition).get(split, {}).get(metric)
+                      if g.label == g.method else None for g in groups]
+                ys = [p[0] if p else np.nan for p in pv]
+                ax.scatter(pos, ys, marker="D", s=14, color="black", zorder=3,
+                           label="paper" if k == 0 else None)
+            k += 1
+    ax.set_xticks(x)
+    ax.set_xticklabels([f"{g.env_id}\n{g.label}\n{g.condition}" for g in groups], fontsize=7)
+    ax.set_ylabel("satisfaction (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path.name

@@ -1,0 +1,251 @@
+"""Evaluation metrics (DESIGN §7) from rollout results: per seed, then mean ± std over seeds.
+
+Rollout results (``doppler rollout``) hold per episode the rollout outcome and, copied from the
+plan record, the planning outcome; so one results artifact gives both columns of Table I.
+Episodes are pooled per (env, method, settings, condition, split, seed) before any rate is
+computed, so shards of one run, or one merged file, give exactly the same numbers; an episode
+given twice (a part directory and a merged copy of it) is counted once.
+
+Per split and seed, for planning (``plan``) and rollout (``roll``):
+
+* ``sat``   -- satisfaction rate (%): the final verdict is satisfied;
+* ``fail``  -- failure rate (%): the formula progressed to false (an open formula judged at the
+  step limit is not a failure, though it is not a success either);
+* ``steps`` -- mean steps of the satisfied episodes (the paper's "successful steps");
+* ``sat_limit`` -- satisfaction at the env's D4RL episode limit (600 / 800 steps for Maze2d);
+* ``replans``, ``perturbations`` -- means per episode (rollout only).
+
+Across seeds each metric is reported as mean and population std (``numpy.std``), with the
+number of seeds; a metric undefined for a seed (no satisfied episode: no steps) is left out.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doppler_cli.console import log
+from doppler_cli.errors import InputError
+
+__all__ = ["METRICS", "Group", "ResultSet", "aggregate", "condition_of", "group_metrics",
+           "load_results", "method_label"]
+
+METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", "roll_fail",
+           "roll_steps", "roll_sat_limit", "replans", "perturbations")
+DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
+_META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
+         "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
+         "replans", "perturbations")
+
+
+def condition_of(rollout: Mapping[str, Any] | None) -> str:
+    """``nominal``, ``perturbed`` and/or ``noise σ``: how the rollout was disturbed."""
+    r = rollout or {}
+    parts = []
+    if r.get("perturb"):
+        parts.append("perturbed")
+    if r.get("control_noise"):
+        parts.append(f"noise {r['control_noise']:g}")
+    return " + ".join(parts) or "nominal"
+
+
+def method_label(method: str, settings: Mapping[str, Any]) -> str:
+    """``doppler``, or ``doppler (m=8)`` when settings differ from the deployment defaults."""
+    diff = {k: v for k, v in settings.items()
+            if k in DEFAULT_SETTINGS and v != DEFAULT_SETTINGS[k]
+            and not (method == "doppler-iid" and k == "zeta")}
+    if not diff:
+        return method
+    return f"{method} ({', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in sorted(diff.items()))})"  # noqa: E501
+
+
+@dataclass
+class ResultSet:
+    """One rollout results artifact (a dataset, or a directory of shard parts)."""
+
+    path: str
+    parts: list[Path]
+    attrs: dict[str, Any]
+    meta: dict[str, np.ndarray]
+    content_hashes: list[str]
+    _arrays: dict[str, np.ndarray] | None = field(default=None, repr=False)
+
+    @property
+    def env_id(self) -> str:
+        return str(self.attrs.get("env_id"))
+
+    @property
+    def method(self) -> str:
+        return str(self.attrs.get("method"))
+
+    @property
+    def condition(self) -> str:
+        return condition_of(self.attrs.get("rollout"))
+
+    @property
+    def group_key(self) -> tuple[str, str, str, str]:
+        settings = self.attrs.get("settings") or {}
+        return (self.env_id, self.method, json.dumps(settings, sort_keys=True), self.condition)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The step arrays (obs, labels, perturbed, episode_ends), loaded once on demand."""
+        if self._arrays is None:
+            from doppler_cli.artifacts import concat_datasets, open_dataset
+
+            if len(self.parts) == 1:
+                with open_dataset(self.parts[0]) as ds:
+                    self._arrays = {n: np.array(ds[n]) for n in (
+                        "data/obs", "data/labels", "data/perturbed", "meta/episode_ends")}
+            else:
+                self._arrays = concat_datasets(self.parts)
+        return self._arrays
+
+    def episode(self, i: int) -> dict[str, np.ndarray]:
+        a = self.arrays()
+        ends = a["meta/episode_ends"]
+        lo = int(ends[i - 1]) if i else 0
+        hi = int(ends[i])
+        return {"obs": a["data/obs"][lo:hi], "labels": a["data/labels"][lo:hi],
+                "perturbed": a["data/perturbed"][lo:hi]}
+
+
+def load_results(paths: Iterable[str | os.PathLike[str]]) -> list[ResultSet]:
+    """Open rollout results (datasets or part directories); InputError for anything else."""
+    from doppler_cli.artifacts import open_dataset, validate
+    from doppler_cli.envs.labeling import dataset_parts
+
+    out = []
+    for path in paths:
+        parts = dataset_parts(path)
+        metas: list[dict[str, np.ndarray]] = []
+        attrs: dict[str, Any] | None = None
+        hashes = []
+        for part in parts:
+            with open_dataset(part) as ds:
+                validate(ds)
+                missing = [f"meta/{n}" for n in _META if f"meta/{n}" not in ds]
+                if missing or "method" not in ds.attrs:
+                    raise InputError("not rollout results (no " + (", ".join(missing[:3])
+                                     or "method attr") + "; make them with `doppler rollout`)",
+                                     path=str(part))
+                a = ds.attrs
+                if attrs is None:
+                    attrs = a
+                elif (a.get("env_id"), a.get("method"), a.get("settings"), a.get("rollout",
+                      {}).get("perturb")) != (attrs.get("env_id"), attrs.get("method"),
+                                              attrs.get("settings"),
+                                              attrs.get("rollout", {}).get("perturb")):
+                    raise InputError("part holds another env, method or condition than "
+                                     f"{parts[0].name}", path=str(part))
+                metas.append({n: np.array(ds[f"meta/{n}"]) for n in _META})
+                hashes.append(ds.stored_content_hash or "")
+        assert attrs is not None
+        meta = {n: np.concatenate([m[n] for m in metas]) for n in _META}
+        out.append(ResultSet(path=str(path), parts=parts, attrs=attrs, meta=meta,
+                             content_hashes=hashes))
+    return out
+
+
+@dataclass
+class Group:
+    """The episodes of one (env, method, settings, condition), split by split and seed."""
+
+    env_id: str
+    method: str
+    settings: dict[str, Any]
+    condition: str
+    # split -> seed -> metric -> value (None when undefined)
+    per_seed: dict[str, dict[int, dict[str, float | None]]]
+    episodes: dict[str, dict[int, int]]
+    sources: list[tuple[ResultSet, int]]  # (results, episode index) of every counted episode
+
+    @property
+    def label(self) -> str:
+        return method_label(self.method, self.settings)
+
+    def summary(self, split: str) -> dict[str, dict[str, float | int | None]]:
+        """metric -> {mean, std, seeds} over the seeds of ``split``."""
+        return aggregate(self.per_seed.get(split, {}))
+
+
+def _pct(mask: np.ndarray) -> float | None:
+    return float(100.0 * mask.mean()) if mask.size else None
+
+
+def seed_metrics(meta: Mapping[str, np.ndarray]) -> dict[str, float | None]:
+    """The metrics of one (split, seed) pool of episodes (arrays of per-episode values)."""
+    has_plan = meta["plan_verdict"] != ""
+    pv, pe = meta["plan_verdict"][has_plan], meta["plan_end"][has_plan]
+    ps = meta["plan_steps"][has_plan]
+    rv, re_ = meta["verdict"], meta["end"]
+    plan_ok = pv == "satisfied"
+    roll_ok = rv == "satisfied"
+    return {
+        "plan_sat": _pct(plan_ok),
+        "plan_fail": _pct(pe == "false"),
+        "plan_steps": float(ps[plan_ok].mean()) if plan_ok.any() else None,
+        "plan_sat_limit": _pct(meta["plan_verdict_limit"][has_plan] == "satisfied"),
+        "roll_sat": _pct(roll_ok),
+        "roll_fail": _pct(re_ == "false"),
+        "roll_steps": float(meta["steps"][roll_ok].mean()) if roll_ok.any() else None,
+        "roll_sat_limit": _pct(meta["verdict_limit"] == "satisfied"),
+        "replans": float(meta["replans"].mean()) if len(rv) else None,
+        "perturbations": float(meta["perturbations"].mean()) if len(rv) else None,
+    }
+
+
+def aggregate(per_seed: Mapping[int, Mapping[str, float | None]]
+              ) -> dict[str, dict[str, float | int | None]]:
+    """Mean and population std over seeds of every metric (undefined values left out)."""
+    out: dict[str, dict[str, float | int | None]] = {}
+    for name in METRICS:
+        vals = [v[name] for v in per_seed.values() if v.get(name) is not None]
+        if vals:
+            arr = np.asarray(vals, dtype=np.float64)
+            out[name] = {"mean": float(arr.mean()), "std": float(arr.std()), "seeds": len(vals)}
+        else:
+            out[name] = {"mean": None, "std": None, "seeds": 0}
+    return out
+
+
+def group_metrics(results: Sequence[ResultSet]) -> list[Group]:
+    """Pool episodes by group, split and seed (deduplicated), and compute the metrics."""
+    pools: dict[tuple[str, str, str, str], dict[tuple[str, int], list[tuple[ResultSet, int]]]] = {}
+    seen: set[tuple[Any, ...]] = set()
+    dupes = 0
+    for rs in results:
+        m = rs.meta
+        for i in range(len(m["task"])):
+            key = (*rs.group_key, str(m["task"][i]), int(m["start_index"][i]), int(m["seed"][i]))
+            if key in seen:
+                dupes += 1
+                continue
+            seen.add(key)
+            pools.setdefault(rs.group_key, {}).setdefault(
+                (str(m["split"][i]), int(m["seed"][i])), []).append((rs, i))
+    if dupes:
+        log(f"report: {dupes} episode(s) given more than once were counted once")
+    groups = []
+    for gkey in sorted(pools):
+        env_id, method, settings, condition = gkey
+        per_seed: dict[str, dict[int, dict[str, float | None]]] = {}
+        episodes: dict[str, dict[int, int]] = {}
+        sources: list[tuple[ResultSet, int]] = []
+        for (split, seed), members in sorted(pools[gkey].items()):
+            # A canonical order: shards and a merged file must give the same floating sums.
+            members.sort(key=lambda x: (str(x[0].meta["task"][x[1]]),
+                                        int(x[0].meta["start_index"][x[1]])))
+            meta = {n: np.asarray([rs.meta[n][i] for rs, i in members]) for n in _META}
+            per_seed.setdefault(split, {})[seed] = seed_metrics(meta)
+            episodes.setdefault(split, {})[seed] = len(members)
+            sources.extend(members)
+        groups.append(Group(env_id=env_id, method=method, settings=json.loads(settings),
+                            condition=condition, per_seed=per_seed, episodes=episodes,
+                            sources=sources))
+    return groups

@@ -1,0 +1,271 @@
+"""`doppler report`: the paper's tables from rollout results, as rich tables, report.md,
+summary.json and figures.
+
+Tables (rows: env x method x condition; columns per task split, train and test first):
+
+1. **Satisfaction** (Table I layout): planning and rollout satisfaction rate (%), mean ± std
+   over seeds; ``paper=True`` adds the paper's figures in a last column.
+2. **Failure and steps** (Table IV layout): failure rate (%) and steps of the satisfied
+   episodes, planning and rollout.
+3. **Episode limit and replanning**: satisfaction at the env's D4RL episode limit (600 / 800
+   steps on Maze2d, the second figure next to the paper's 50-option limit), replans and
+   perturbations per episode, episodes and seeds.
+
+The paper's numbers (:data:`PAPER`) are transcribed from its Tables I-IV; PushT's single
+satisfaction column and the quadruped's are listed as rollout figures.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .metrics import Group, ResultSet, group_metrics
+
+__all__ = ["PAPER", "Report", "build_report", "paper_numbers", "write_report"]
+
+REPORT_SCHEMA = "doppler.report/1"
+Stat = tuple[float, float]
+
+# (env, method, condition) -> split -> metric -> (mean, std). Table I (Maze2d), II (PushT),
+# III (quadruped, LTL = nominal), IV (ablation, Maze2d-large).
+PAPER: dict[tuple[str, str, str], dict[str, dict[str, Stat]]] = {
+    ("maze2d-medium", "diffuser", "nominal"): {
+        "train": {"plan_sat": (15.0, 0.7), "roll_sat": (13.4, 0.6)},
+        "test": {"plan_sat": (11.6, 1.4), "roll_sat": (10.1, 1.2)}},
+    ("maze2d-medium", "ltldog-s", "nominal"): {
+        "train": {"plan_sat": (77.9, 5.7), "roll_sat": (31.8, 2.6)},
+        "test": {"plan_sat": (68.4, 6.7), "roll_sat": (28.7, 3.5)}},
+    ("maze2d-medium", "ltldog-r", "nominal"): {
+        "train": {"plan_sat": (51.8, 1.8), "roll_sat": (39.5, 1.6)},
+        "test": {"plan_sat": (43.3, 4.4), "roll_sat": (30.6, 1.9)}},
+    ("maze2d-medium", "doppler", "nominal"): {
+        "train": {"plan_sat": (95.3, 0.8), "roll_sat": (90.2, 3.3)},
+        "test": {"plan_sat": (95.7, 0.6), "roll_sat": (89.6, 2.1)}},
+    ("maze2d-large", "diffuser", "nominal"): {
+        "train": {"plan_sat": (13.5, 0.4), "roll_sat": (12.8, 0.1)},
+        "test": {"plan_sat": (11.6, 2.3), "roll_sat": (11.5, 1.7)}},
+    ("maze2d-large", "ltldog-s", "nominal"): {
+        "train": {"plan_sat": (73.8, 2.4), "roll_sat": (32.6, 1.4)},
+        "test": {"plan_sat": (66.6, 2.7), "roll_sat": (24.9, 1.7)}},
+    ("maze2d-large", "ltldog-r", "nominal"): {
+        "train": {"plan_sat": (66.9, 0.6), "roll_sat": (47.4, 0.8)},
+        "test": {"plan_sat": (57.5, 2.3), "roll_sat": (39.0, 2.9)}},
+    ("maze2d-large", "doppler", "nominal"): {
+        "train": {"plan_sat": (95.4, 0.3), "roll_sat": (92.0, 0.5), "plan_fail": (2.2, 0.4),
+                  "roll_fail": (2.8, 0.6), "plan_steps": (386.9, 5.2),
+                  "roll_steps": (445.7, 12.4)},
+        "test": {"plan_sat": (94.1, 1.6), "roll_sat": (89.8, 2.0), "plan_fail": (1.8, 0.7),
+                 "roll_fail": (2.4, 0.6), "plan_steps": (429.1, 10.0),
+                 "roll_steps": (516.7, 14.5)}},
+    ("maze2d-large", "doppler-iid", "nominal"): {
+        "train": {"plan_sat": (91.0, 0.8), "roll_sat": (91.0, 0.7), "plan_fail": (4.6, 2.3),
+                  "roll_fail": (5.6, 2.1), "plan_steps": (515.1, 13.8),
+                  "roll_steps": (572.5, 14.2)},
+        "test": {"plan_sat": (89.5, 0.7), "roll_sat": (88.4, 2.2), "plan_fail": (4.0, 2.7),
+                 "roll_fail": (5.4, 3.2), "plan_steps": (587.9, 8.0),
+                 "roll_steps": (647.3, 13.1)}},
+    ("maze2d-large", "q-guidance", "nominal"): {
+        "train": {"plan_sat": (82.4, 1.0), "roll_sat": (80.1, 0.7), "plan_fail": (2.6, 0.5),
+                  "roll_fail": (2.6, 0.3), "plan_steps": (759.4, 13.7),
+                  "roll_steps": (819.4, 4.0)},
+        "test": {"plan_sat": (79.1, 1.2), "roll_sat": (76.1, 0.9), "plan_fail": (2.8, 0.5),
+                 "roll_fail": (2.6, 0.9), "plan_steps": (814.9, 10.8),
+                 "roll_steps": (905.5, 15.5)}},
+    ("pusht", "diffusion-policy", "nominal"): {
+        "train": {"roll_sat": (21.8, 1.02)}, "test": {"roll_sat": (32.8, 1.48)}},
+    ("pusht", "ltldog-s", "nominal"): {
+        "train": {"roll_sat": (28.7, 1.30)}, "test": {"roll_sat": (38.9, 2.91)}},
+    ("pusht", "ltldog-r", "nominal"): {
+        "train": {"roll_sat": (71.9, 1.77)}, "test": {"roll_sat": (62.9, 1.72)}},
+    ("pusht", "doppler", "nominal"): {
+        "train": {"roll_sat": (87.4, 0.84)}, "test": {"roll_sat": (94.1, 1.85)}},
+    ("quadruped-lab", "ltldog-s", "nominal"): {"all": {"roll_sat": (70.0, 0.0)}},
+    ("quadruped-lab", "ltldog-s", "perturbed"): {"all": {"roll_sat": (45.0, 0.0)}},
+    ("quadruped-lab", "doppler", "nominal"): {"all": {"roll_sat": (95.0, 0.0)}},
+    ("quadruped-lab", "doppler", "perturbed"): {"all": {"roll_sat": (95.0, 0.0)}},
+    ("quadruped-office", "ltldog-s", "nominal"): {"all": {"roll_sat": (30.0, 0.0)}},
+    ("quadruped-office", "ltldog-s", "perturbed"): {"all": {"roll_sat": (15.0, 0.0)}},
+    ("quadruped-office", "doppler", "nominal"): {"all": {"roll_sat": (95.0, 0.0)}},
+    ("quadruped-office", "doppler", "perturbed"): {"all": {"roll_sat": (85.0, 0.0)}},
+}
+
+
+def paper_numbers(env_id: str, method: str, condition: str) -> dict[str, dict[str, Stat]]:
+    """The paper's figures for a row (empty when the paper has none)."""
+    return PAPER.get((env_id, method, condition), {})
+
+
+def _splits(groups: Sequence[Group]) -> list[str]:
+    found = {s for g in groups for s in g.per_seed}
+    ordered = [s for s in ("train", "test") if s in found]
+    return ordered + sorted(found - {"train", "test"})
+
+
+def fmt(stat: Mapping[str, Any] | None, digits: int = 1) -> str:
+    """``95.3 ± 0.8``, or ``-`` when undefined."""
+    if not stat or stat.get("mean") is None:
+        return "-"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def _fmt_paper(stat: Stat | None, digits: int = 1) -> str:
+    return "-" if stat is None else f"{stat[0]:.{digits}f} ± {stat[1]:.{digits}f}"
+
+
+@dataclass
+class Table:
+    """A table ready for rich and markdown: a title, column names and rows of strings."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+
+
+@dataclass
+class Report:
+    groups: list[Group]
+    splits: list[str]
+    tables: list[Table]
+    paper: bool
+
+
+_SPLIT_NAME = {"train": "Train", "test": "Test", "all": "All"}
+
+
+def build_report(groups: Sequence[Group], *, paper: bool = False) -> Report:
+    """The three tables of the module docstring."""
+    splits = _splits(groups)
+    names = [_SPLIT_NAME.get(s, s) for s in splits]
+    head = ["Env", "Method", "Condition"]
+    t1 = Table("Satisfaction rate (%) - Table I layout",
+               head + [f"{n} {c}" for n in names for c in ("plan", "rollout")]
+               + (["Paper plan / rollout"] if paper else []), [])
+    t2 = Table("Failure rate (%) and steps of successful episodes - Table IV layout",
+               head + [f"{n} {c}" for n in names for c in ("fail P", "fail R", "steps P",
+                                                             "steps R")], [])
+    t3 = Table("At the env's episode limit, replanning and perturbations",
+               head + [f"{n} {c}" for n in names for c in ("sat@limit P", "sat@limit R")]
+               + ["replans / ep", "perturbations / ep", "episodes", "seeds"], [])
+    for g in groups:
+        lead = [g.env_id, g.label, g.condition]
+        s = {split: g.summary(split) for split in splits}
+        row1 = list(lead)
+        row2 = list(lead)
+        row3 = list(lead)
+        for split in splits:
+            row1 += [fmt(s[split]["plan_sat"]), fmt(s[split]["roll_sat"])]
+            row2 += [fmt(s[split]["plan_fail"]), fmt(s[split]["roll_fail"]),
+                     fmt(s[split]["plan_steps"]), fmt(s[split]["roll_steps"])]
+            row3 += [fmt(s[split]["plan_sat_limit"]), fmt(s[split]["roll_sat_limit"])]
+        if paper:
+            pn = paper_numbers(g.env_id, g.method, g.condition) if g.label == g.method else {}
+            cells = []
+            for split in splits:
+                if split in pn:
+                    p = pn[split]
+                    cells.append(f"{_SPLIT_NAME.get(split, split)} {_fmt_paper(p.get('plan_sat'))}"
+                                 f" / {_fmt_paper(p.get('roll_sat'))}")
+            row1.append("; ".join(cells) or "-")
+        every = [v for split in splits for v in g.per_seed.get(split, {}).values()]
+        replans = [v["replans"] for v in every if v["replans"] is not None]
+        perts = [v["perturbations"] for v in every if v["perturbations"] is not None]
+        n_eps = sum(n for split in splits for n in g.episodes.get(split, {}).values())
+        seeds = sorted({seed for split in splits for seed in g.per_seed.get(split, {})})
+        row3 += [f"{sum(replans) / len(replans):.1f}" if replans else "-",
+                 f"{sum(perts) / len(perts):.2f}" if perts else "-", str(n_eps),
+                 " ".join(str(x) for x in seeds)]
+        t1.rows.append(row1)
+        t2.rows.append(row2)
+        t3.rows.append(row3)
+    return Report(groups=list(groups), splits=splits, tables=[t1, t2, t3], paper=paper)
+
+
+def rich_tables(report: Report) -> list[Any]:
+    """The tables as rich Tables (printed on stderr by the command)."""
+    from rich.table import Table as RichTable
+
+    out = []
+    for t in report.tables:
+        rt = RichTable(title=t.title, title_justify="left", show_lines=False)
+        for k, c in enumerate(t.columns):
+            rt.add_column(c, justify="left" if k < 3 else "right", no_wrap=k >= 3)
+        for row in t.rows:
+            rt.add_row(*row)
+        out.append(rt)
+    return out
+
+
+def markdown_table(t: Table) -> str:
+    lines = [f"**{t.title}**", "", "| " + " | ".join(t.columns) + " |",
+             "|" + "|".join("---" if k < 3 else "---:" for k in range(len(t.columns))) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in t.rows]
+    return "\n".join(lines)
+
+
+def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
+    """summary.json: every group's per-seed and aggregated metrics, the paper's numbers."""
+    groups = []
+    for g in report.groups:
+        groups.append({
+            "env": g.env_id, "method": g.method, "label": g.label, "settings": g.settings,
+            "condition": g.condition,
+            "splits": {split: {"episodes": g.episodes.get(split, {}),
+                               "per_seed": {str(k): v for k, v in
+                                            sorted(g.per_seed.get(split, {}).items())},
+                               "mean_std": g.summary(split)}
+                       for split in report.splits if split in g.per_seed},
+            "paper": {split: {k: list(v) for k, v in d.items()} for split, d in
+                      paper_numbers(g.env_id, g.method, g.condition).items()},
+        })
+    return {
+        "schema": REPORT_SCHEMA,
+        "groups": groups,
+        "inputs": [{"path": r.path, "parts": [str(p) for p in r.parts],
+                    "content_hashes": r.content_hashes, "env": r.env_id, "method": r.method,
+                    "condition": r.condition, "episodes": int(len(r.meta["task"]))}
+                   for r in results],
+    }
+
+
+def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], *,
+                 paper: bool = False, figures: bool = True, force: bool = False,
+                 provenance: Mapping[str, Any] | None = None) -> tuple[Report, Path]:
+    """Compute everything and write the report directory atomically; returns the report."""
+    from doppler_cli.artifacts import atomic_output
+    from doppler_cli.artifacts.jsonutil import pretty_json
+
+    groups = group_metrics(results)
+    report = build_report(groups, paper=paper)
+    out = Path(out_dir)
+    with atomic_output(out, force=force, is_dir=True) as tmp:
+        made: list[tuple[str, str]] = []
+        if figures:
+            from .figures import satisfaction_bars, trajectory_figures
+
+            made.append(("Satisfaction", satisfaction_bars(report, tmp / "satisfaction.png",
+                                                           paper=paper)))
+            for title, name in trajectory_figures(report, tmp):
+                made.append((title, name))
+        body = summary(report, results)
+        if provenance is not None:
+            body["provenance"] = dict(provenance)
+        (tmp / "summary.json").write_text(pretty_json(body), encoding="utf-8")
+        md = ["# doppler report", ""]
+        for t in report.tables:
+            md += [markdown_table(t), ""]
+        md += ["Mean ± std over seeds (population std); rates in %, steps of satisfied "
+               "episodes. P = planning (options chained on the model's predictions), R = "
+               "rollout (closed loop in the simulator). Failure = the formula became false; "
+               "sat@limit = satisfied within the env's D4RL episode limit.", ""]
+        for title, name in made:
+            if name:
+                md += [f"## {title}", "", f"![{title}]({name})", ""]
+        md += ["## Inputs", ""]
+        md += [f"- `{r.path}`: {r.env_id}, {r.method}, {r.condition}, "
+               f"{len(r.meta['task'])} episodes" for r in results]
+        (tmp / "report.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+    return report, out

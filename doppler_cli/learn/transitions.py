@@ -1,0 +1,222 @@
+"""Option transitions from dataset labels: rewards, dones and φ_k through the closure table.
+
+A transition of Algorithm 1 is ``(s_0, φ, o, r, s_k, φ_k, done)`` for a k-step window of the
+dataset and a formula φ of the training closure. Everything here is numpy, vectorized over
+windows *and* formulas at once (broadcast index arrays): the only Python loop runs over the k
+steps of a window, never over windows or formulas.
+
+Label convention (training AND planning use it; the planner must follow it)
+---------------------------------------------------------------------------
+An option started at state ``s_0`` (dataset row ``i``) is charged with the labels of the
+states it *reaches*: ``σ_t = L(s_{t+1})`` for t = 0..k-1, i.e. rows ``i+1 .. i+k``. The
+label of the start state is not counted again. The invariant behind it:
+
+    a pair (s, φ) always means "φ has already been progressed by L(s)".
+
+* In training, φ_k (paired with s_k) has consumed L(s_k), so the next option from s_k
+  correctly starts with the label of s_{k+1}; chained options label every state once.
+* In planning, the planner progresses φ on ``L(s_0)`` once when the episode starts, then
+  after executing steps it progresses on the labels of the executed states (steps 1..j for
+  j executed steps, j = k or ``--replan-every``), which is exactly what the critic was
+  trained on.
+
+Why not the paper's literal ``σ_t = L(s_t, a_t)``, t = 0..k-1 (rows i .. i+k-1)? Both label
+every state once along a chain, but with rows i+1..i+k the reward is a function of the option
+itself (o = (a_t, s_{t+1}) holds exactly s_1..s_k), so an option that ends inside an avoided
+region is charged −1 by its own reward instead of through the bootstrap of the next one, and
+the planner's "progress on what was executed" needs no off-by-one shift.
+
+Rewards are the paper's: +1 when a step progresses φ ≠ true to true, −1 when φ ≠ false goes
+to false, else 0; the option reward is ``Σ_t γ^t r_t``; ``true``/``false`` are absorbing with
+reward 0 (the episode ends there), so ``done`` = φ_k is ``true`` or ``false``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from doppler_cli.ltl import Closure
+
+__all__ = [
+    "TransitionTable",
+    "Transitions",
+    "monte_carlo_outcomes",
+    "option_steps",
+    "progress_windows",
+    "unique_sequences",
+    "window_assignments",
+]
+
+
+def option_steps(horizon: int) -> int:
+    """k, the steps an option of ``horizon`` = k+1 trajectory rows executes."""
+    if horizon < 2:
+        raise ValueError(f"horizon must be >= 2 (k+1 rows), got {horizon}")
+    return horizon - 1
+
+
+def window_assignments(assign: np.ndarray, starts: np.ndarray, k: int) -> np.ndarray:
+    """Assignment indices of the k labelled steps of each window: ``assign[start + 1 + t]``,
+    t = 0..k-1, as (N, k) (the label convention of the module docstring).
+
+    ``assign`` (T,) are per-row assignment indices (``Closure.assignment_indices(labels)``);
+    ``starts`` (N,) window start rows whose ``start + k`` lies inside the same episode."""
+    a = np.asarray(assign)
+    s = np.asarray(starts, dtype=np.int64)
+    if k < 1:
+        raise ValueError("k must be >= 1")
+    if s.size and (s.min() < 0 or s.max() + k >= len(a)):
+        raise ValueError("a window runs past the end of the labels")
+    # A strided view of all k-long runs, then one row gather: no (N, k) index array.
+    runs = np.lib.stride_tricks.sliding_window_view(a, k)
+    return runs[s + 1]
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Vectorized option outcomes, all of one broadcast shape: ``reward`` float64
+    (Σ γ^t r_t), ``done`` bool (φ_k terminal), ``next_formula`` int32 (φ_k's closure row)
+    and ``steps`` int32 (steps until done, or k when the option ends open)."""
+
+    reward: np.ndarray
+    done: np.ndarray
+    next_formula: np.ndarray
+    steps: np.ndarray
+
+
+def progress_windows(
+    closure: Closure, formula_idx: np.ndarray | int, window_assign: np.ndarray, gamma: float
+) -> Transitions:
+    """Progress formulas along assignment sequences through the closure table.
+
+    ``window_assign`` is (..., k); ``formula_idx`` broadcasts against its leading shape, so
+    ``progress_windows(c, f[None, :], w[:, None, :], g)`` gives every (window, formula) pair
+    (N, F) in one call. Equals step-by-step ``ltl.progress`` with the paper's reward and
+    discounting, stopping at true/false (checked by the tests)."""
+    a = np.asarray(window_assign, dtype=np.int64)
+    if a.ndim == 0:
+        raise ValueError("window_assign needs a step axis (..., k)")
+    f = np.asarray(formula_idx, dtype=np.int64)
+    shape = np.broadcast_shapes(f.shape, a.shape[:-1])
+    f = np.broadcast_to(f, shape).copy()
+    k = a.shape[-1]
+    n_assign = len(closure.assignments)
+    next_flat = closure.next.reshape(-1).astype(np.int64)
+    reward_flat = closure.reward.reshape(-1).astype(np.float64)
+    terminal = closure.terminal
+    total = np.zeros(shape, dtype=np.float64)
+    steps = np.full(shape, k, dtype=np.int32)
+    open_ = ~terminal[f]
+    steps[~open_] = 0  # a formula that is already true/false does nothing (absorbing)
+    discount = 1.0
+    for t in range(k):
+        flat = f * n_assign + a[..., t]
+        r = np.take(reward_flat, flat)
+        total += discount * r  # absorbing rows have reward 0, so finished pairs add nothing
+        f = np.take(next_flat, flat)
+        ended = open_ & terminal[f]
+        steps[ended] = t + 1
+        open_ &= ~ended
+        discount *= gamma
+    return Transitions(reward=total, done=terminal[f], next_formula=f.astype(np.int32),
+                       steps=steps)
+
+
+def unique_sequences(window_assign: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Deduplicate the rows of (N, k) assignment sequences: returns ``(unique (U, k),
+    inverse (N,) int32)``. Most windows of a dataset see the same few label patterns (none,
+    or entering/leaving one region), so U is a few thousand where N is a million."""
+    a = np.ascontiguousarray(window_assign, dtype=np.int8)
+    n, k = a.shape
+    if n == 0:
+        return a.reshape(0, k), np.zeros(0, dtype=np.int32)
+    # One opaque k-byte item per row: np.unique sorts these much faster than rows (axis=0).
+    keys = a.view(np.dtype((np.void, k))).reshape(n)
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    return uniq.view(np.int8).reshape(len(uniq), k), inverse.reshape(n).astype(np.int32)
+
+
+@dataclass(frozen=True)
+class TransitionTable:
+    """Outcomes of every (window, formula) pair, stored per distinct label sequence.
+
+    ``sequence`` (N,) maps a window to its row in the (U, F) tables ``reward`` (float32),
+    ``done`` (bool), ``next_formula`` (int32). Memory is U x F x 9 bytes (the reference's
+    per-window cache would be N x F)."""
+
+    sequence: np.ndarray
+    reward: np.ndarray
+    done: np.ndarray
+    next_formula: np.ndarray
+    k: int
+    gamma: float
+
+    @classmethod
+    def build(cls, closure: Closure, assign: np.ndarray, starts: np.ndarray, k: int,
+              gamma: float) -> TransitionTable:
+        """Tabulate all windows starting at ``starts`` against all closure formulas."""
+        uniq, inverse = unique_sequences(window_assignments(assign, starts, k))
+        formulas = np.arange(len(closure), dtype=np.int64)
+        tr = progress_windows(closure, formulas[None, :], uniq[:, None, :], gamma)
+        return cls(sequence=inverse, reward=tr.reward.astype(np.float32), done=tr.done,
+                   next_formula=tr.next_formula, k=k, gamma=float(gamma))
+
+    @property
+    def n_sequences(self) -> int:
+        return int(self.reward.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.sequence.nbytes + self.reward.nbytes + self.done.nbytes
+                   + self.next_formula.nbytes)
+
+    def lookup(self, windows: np.ndarray, formulas: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(reward, done, next_formula)`` for window numbers and closure rows (same shape)."""
+        u = self.sequence[np.asarray(windows, dtype=np.int64)]
+        f = np.asarray(formulas, dtype=np.int64)
+        return self.reward[u, f], self.done[u, f], self.next_formula[u, f]
+
+
+def monte_carlo_outcomes(
+    closure: Closure,
+    assign: np.ndarray,
+    episode_ends: np.ndarray,
+    starts: np.ndarray,
+    formula_idx: np.ndarray,
+    gamma: float,
+) -> Transitions:
+    """Progress each (start row, formula) pair along the rest of its episode (labels of rows
+    ``start+1 ..`` to the episode's last row, the same convention as options).
+
+    Returns the discounted return of the dataset's own continuation, whether it decided the
+    formula (``done``), the last formula and the steps taken. Vectorized over pairs; the loop
+    runs over the longest remaining episode."""
+    a = np.asarray(assign, dtype=np.int64)
+    s = np.asarray(starts, dtype=np.int64)
+    f = np.asarray(formula_idx, dtype=np.int64).copy()
+    ends = np.asarray(episode_ends, dtype=np.int64)
+    last = ends[np.searchsorted(ends, s, side="right")] - 1  # last row of each start's episode
+    remaining = last - s
+    n_assign = len(closure.assignments)
+    next_flat = closure.next.reshape(-1).astype(np.int64)
+    reward_flat = closure.reward.reshape(-1).astype(np.float64)
+    terminal = closure.terminal
+    total = np.zeros(len(s), dtype=np.float64)
+    steps = np.zeros(len(s), dtype=np.int32)
+    discount = np.ones(len(s), dtype=np.float64)
+    active = ~terminal[f] & (remaining > 0)
+    t = 0
+    while active.any():
+        idx = np.nonzero(active)[0]
+        flat = f[idx] * n_assign + a[s[idx] + 1 + t]
+        total[idx] += discount[idx] * np.take(reward_flat, flat)
+        f[idx] = np.take(next_flat, flat)
+        steps[idx] = t + 1
+        discount[idx] *= gamma
+        t += 1
+        active[idx] = ~terminal[f[idx]] & (remaining[idx] > t)
+    return Transitions(reward=total, done=terminal[f], next_formula=f.astype(np.int32),
+                       steps=steps)

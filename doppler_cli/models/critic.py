@@ -1,0 +1,391 @@
+"""The option critic Q(s, φ, o) (Algorithm 1): twin MLP critics over state, option, formula.
+
+``Q(s, φ, o) = MLP([s, flatten(o), gnn(φ)])`` with hidden layers 256-256 (ReLU) and an R-GCN
+formula embedding (:mod:`.rgcn`). Two value heads form a :class:`TwinCritic`; target networks
+are deep copies updated by :func:`polyak_update`.
+
+By default the two heads share one formula encoder (``shared_encoder=True``): the embedding
+is a feature of φ, not a value estimate; what the clipped double-Q minimum needs to be
+independent are the value heads, which are separate networks with separate initializations
+(as with the shared image encoder of SAC-AE/DrQ). Sharing halves the R-GCN work, which was
+most of a CPU training step; ``shared_encoder=False`` gives each head its own encoder.
+
+Inputs, all in the diffusion model's normalized units (its limits normalizer, stored in the
+critic), so the critic sees exactly what the sampler produces and the target smoothing noise
+(σ 0.02, clip 0.05) has the same meaning on every axis:
+
+* **state** ``s``: every obs dimension (maze2d: x, y, vx, vy; PushT: agent and block pose;
+  quadruped: pose and velocities). Position decides the labels; velocity decides which
+  options can follow from here (the diffusion model conditions on the full obs, and a point
+  mass moving fast toward a region cannot avoid it); PushT's block pose *is* the task state.
+  Dropping dims would make Q average over states the planner can tell apart.
+* **option** ``o``: the obs of steps 1..k of the option trajectory, flattened (k x obs_dim).
+  Step 0 is the start state itself (inpainted); actions are left out by default
+  (``option_actions=False``) because options are executed by tracking their *states* (DESIGN
+  §6 planner) and labels depend on states only; the dataset's actions carry the collector's
+  exploration noise, which the critic would otherwise have to learn to ignore. With
+  ``option_actions=True`` the actions of steps 0..k-1 are appended (the paper's
+  ``o = (a_t, s_{t+1})``).
+* **formula** ``φ``: the root embedding of its graph (32 dims).
+
+The first layer is split into state / option / formula parts (the same function as one
+Linear on the concatenation, initialized like it), so scoring M options of one (s, φ)
+computes the state and formula parts once and broadcasts them.
+
+Planner API: :func:`load_critic` then :func:`score`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from doppler_cli.errors import InputError
+from doppler_cli.ltl import OPERATOR_VOCABULARY, Formula, parse
+
+from .checkpoint import content_hash, load_torch, save_torch_atomic
+from .normalizer import LimitsNormalizer
+from .rgcn import FormulaEncoder, FormulaGraphs, GraphTensors
+
+__all__ = [
+    "FORMAT",
+    "CriticConfig",
+    "LoadedCritic",
+    "QNetwork",
+    "TwinCritic",
+    "critic_payload",
+    "load_critic",
+    "make_target",
+    "polyak_update",
+    "save_critic",
+    "score",
+]
+
+FORMAT = "doppler.critic/1"
+SCORE_MODES = ("q1", "min", "mean")
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    """Everything needed to rebuild a critic. ``horizon`` = k+1 rows, as the diffusion
+    model's; ``propositions`` fix the formula graph's one-hot vocabulary."""
+
+    obs_dim: int
+    act_dim: int
+    horizon: int
+    propositions: tuple[str, ...]
+    hidden: tuple[int, ...] = (256, 256)
+    gnn_hidden: int = 32
+    gnn_layers: int = 8
+    option_actions: bool = False
+    shared_encoder: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.obs_dim < 1 or self.act_dim < 0:
+            raise ValueError(f"bad obs_dim/act_dim {self.obs_dim}/{self.act_dim}")
+        if self.horizon < 2:
+            raise ValueError(f"horizon must be >= 2, got {self.horizon}")
+        if not self.propositions:
+            raise ValueError("propositions must not be empty")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
+        if self.gnn_hidden < 1 or self.gnn_layers < 1:
+            raise ValueError("gnn_hidden and gnn_layers must be >= 1")
+
+    @property
+    def k(self) -> int:
+        """Steps an option executes."""
+        return self.horizon - 1
+
+    @property
+    def transition_dim(self) -> int:
+        return self.act_dim + self.obs_dim
+
+    @property
+    def state_dim(self) -> int:
+        return self.obs_dim
+
+    @property
+    def option_dim(self) -> int:
+        per_step = self.obs_dim + (self.act_dim if self.option_actions else 0)
+        return self.k * per_step
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["propositions"] = list(self.propositions)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CriticConfig:
+        extra = set(d) - set(cls.__dataclass_fields__)
+        if extra:
+            raise ValueError(f"unknown critic config fields {sorted(extra)}")
+        return cls(**dict(d))
+
+
+class QNetwork(nn.Module):
+    """One value head: the MLP over [state, option, formula embedding]."""
+
+    def __init__(self, config: CriticConfig) -> None:
+        super().__init__()
+        h = config.hidden
+        self.state_in = nn.Linear(config.state_dim, h[0])
+        self.option_in = nn.Linear(config.option_dim, h[0], bias=False)
+        self.formula_in = nn.Linear(config.gnn_hidden, h[0], bias=False)
+        # Initialize the split layer like ONE Linear over the concatenated input would be.
+        fan_in = config.state_dim + config.option_dim + config.gnn_hidden
+        bound = 1.0 / math.sqrt(fan_in)
+        for lin in (self.state_in, self.option_in, self.formula_in):
+            nn.init.uniform_(lin.weight, -bound, bound)
+        nn.init.uniform_(self.state_in.bias, -bound, bound)
+        layers: list[nn.Module] = []
+        for a, b in zip(h, h[1:], strict=False):
+            layers += [nn.ReLU(), nn.Linear(a, b)]
+        layers += [nn.ReLU(), nn.Linear(h[-1], 1)]
+        self.trunk = nn.Sequential(*layers)
+
+    def value(self, state: Tensor, option: Tensor, formula_emb: Tensor) -> Tensor:
+        """Q for broadcastable ``state`` (..., S), ``option`` (..., O), ``formula_emb``
+        (..., E) -> (...). E.g. (B, 1, S), (B, M, O), (B, 1, E) -> (B, M)."""
+        z = self.state_in(state) + self.option_in(option) + self.formula_in(formula_emb)
+        return self.trunk(z).squeeze(-1)
+
+    forward = value
+
+
+class TwinCritic(nn.Module):
+    """Q1 and Q2 plus the normalizer (the diffusion model's) that defines their units."""
+
+    def __init__(self, config: CriticConfig, normalizer: LimitsNormalizer) -> None:
+        super().__init__()
+        if normalizer.dim != config.transition_dim:
+            raise ValueError(f"normalizer has {normalizer.dim} dims, the critic expects "
+                             f"{config.transition_dim} (act_dim + obs_dim)")
+        self.config = config
+        self.normalizer = normalizer
+        vocab = len(OPERATOR_VOCABULARY) + len(config.propositions)
+        self.encoders = nn.ModuleList(
+            FormulaEncoder(vocab, config.gnn_hidden, config.gnn_layers)
+            for _ in range(1 if config.shared_encoder else 2))
+        self.q1 = QNetwork(config)
+        self.q2 = QNetwork(config)
+
+    # -- units --------------------------------------------------------------------------------
+    def normalize_obs(self, obs: Tensor) -> Tensor:
+        """Obs (..., obs_dim) in data units -> the critic's state input."""
+        a = self.config.act_dim
+        lo, hi = self.normalizer.mins[a:], self.normalizer.maxs[a:]
+        return (obs - lo) / (hi - lo) * 2.0 - 1.0
+
+    def option_features(self, traj_n: Tensor) -> Tensor:
+        """Normalized option trajectories (..., H, D) -> (..., option_dim): obs of steps
+        1..k flattened (plus actions of steps 0..k-1 with ``option_actions``)."""
+        cfg = self.config
+        if traj_n.shape[-2:] != (cfg.horizon, cfg.transition_dim):
+            raise ValueError(f"options must be (..., {cfg.horizon}, {cfg.transition_dim}), got "
+                             f"{tuple(traj_n.shape)}")
+        obs = traj_n[..., 1:, cfg.act_dim:]
+        lead = traj_n.shape[:-2]
+        if not cfg.option_actions:
+            return obs.reshape(*lead, -1)
+        act = traj_n[..., :-1, :cfg.act_dim]
+        return torch.cat([obs.reshape(*lead, -1), act.reshape(*lead, -1)], dim=-1)
+
+    # -- values -------------------------------------------------------------------------------
+    def forward(self, state: Tensor, option: Tensor, graph: GraphTensors,
+                formula_pos: Tensor) -> tuple[Tensor, Tensor]:
+        """(Q1, Q2) of normalized states (B, S), option features (B, O), formulas as a graph
+        batch with each row's graph number ``formula_pos`` (B,)."""
+        e1, e2 = self.embed(graph)
+        return (self.q1.value(state, option, e1[formula_pos]),
+                self.q2.value(state, option, e2[formula_pos]))
+
+    def embed(self, graph: GraphTensors) -> tuple[Tensor, Tensor]:
+        """Formula embeddings (G, E) for Q1 and Q2 (the same tensor when shared)."""
+        e1 = self.encoders[0](graph)
+        return e1, (e1 if len(self.encoders) == 1 else self.encoders[1](graph))
+
+    def embed1(self, graph: GraphTensors) -> Tensor:
+        """Formula embeddings (G, E) for Q1 only."""
+        return self.encoders[0](graph)
+
+
+def make_target(critic: TwinCritic) -> TwinCritic:
+    """A frozen copy for the target networks."""
+    target = copy.deepcopy(critic)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target.eval()
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """target <- tau * online + (1 - tau) * target, for parameters (buffers copied)."""
+    t_params = [p for p in target.parameters()]
+    o_params = [p.detach() for p in online.parameters()]
+    torch._foreach_lerp_(t_params, o_params, float(tau))
+    for tb, ob in zip(target.buffers(), online.buffers(), strict=True):
+        tb.copy_(ob)
+
+
+# -- scoring (the planner's entry point) ---------------------------------------------------------
+@torch.no_grad()
+def score(
+    critic: TwinCritic,
+    states: Tensor | np.ndarray,
+    formulas: Formula | str | Sequence[Formula | str],
+    options: Tensor | np.ndarray,
+    *,
+    normalized: bool = False,
+    which: str = "q1",
+) -> Tensor:
+    """Q(s, φ, o) of options, on the critic's device.
+
+    ``states`` (N, obs_dim); ``formulas`` one formula for all rows or a sequence of N
+    (Formula or text over the critic's propositions; any formula, not only closure rows);
+    ``options`` (N, H, D) or (N, M, H, D) trajectories of ``[action, obs]`` steps as the
+    diffusion sampler returns them. Data units unless ``normalized`` (then states and options
+    are both in the normalizer's [-1, 1] units). Returns (N,) or (N, M). ``which``: ``q1``
+    (what Algorithm 1 returns), ``min`` (the clipped double-Q value) or ``mean``.
+    """
+    if which not in SCORE_MODES:
+        raise ValueError(f"which must be one of {SCORE_MODES}, got {which!r}")
+    dev = critic.normalizer.mins.device
+    s = torch.as_tensor(states, dtype=torch.float32, device=dev)
+    o = torch.as_tensor(options, dtype=torch.float32, device=dev)
+    if s.ndim != 2 or s.shape[1] != critic.config.obs_dim:
+        raise ValueError(f"states must be (N, {critic.config.obs_dim}), got {tuple(s.shape)}")
+    multi = o.ndim == 4
+    if o.ndim not in (3, 4) or o.shape[0] != s.shape[0]:
+        raise ValueError(f"options must be (N, H, D) or (N, M, H, D) with N = {s.shape[0]}, "
+                         f"got {tuple(o.shape)}")
+    if not normalized:
+        s = critic.normalize_obs(s)
+        o = critic.normalizer.normalize(o)
+    feats = critic.option_features(o)
+    props = critic.config.propositions
+    if isinstance(formulas, (str, Formula)):
+        items = [parse(formulas, props)] * s.shape[0]
+    else:
+        items = [parse(f, props) for f in formulas]
+        if len(items) != s.shape[0]:
+            raise ValueError(f"got {len(items)} formulas for {s.shape[0]} states")
+    number: dict[Formula, int] = {}
+    rows = [number.setdefault(f, len(number)) for f in items]  # each distinct formula once
+    distinct = list(number)
+    pos = torch.as_tensor(rows, dtype=torch.long, device=dev)
+    graph = FormulaGraphs(distinct, props, device=dev).all()
+    was_training = critic.training
+    critic.eval()
+    try:
+        e1, e2 = critic.embed(graph) if which != "q1" else (critic.embed1(graph), None)
+        if multi:
+            s, f1 = s[:, None, :], e1[pos][:, None, :]
+        else:
+            f1 = e1[pos]
+        q1 = critic.q1.value(s, feats, f1)
+        if which == "q1":
+            return q1
+        assert e2 is not None
+        q2 = critic.q2.value(s, feats, e2[pos][:, None, :] if multi else e2[pos])
+        return torch.minimum(q1, q2) if which == "min" else 0.5 * (q1 + q2)
+    finally:
+        critic.train(was_training)
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+def critic_payload(
+    critic: TwinCritic,
+    *,
+    env_id: str,
+    env_spec: Mapping[str, Any],
+    training: Mapping[str, Any],
+    provenance: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """The checkpoint dict (format ``doppler.critic/1``) with its content hash::
+
+        format, config (CriticConfig.to_dict()), state_dict (online Q1, Q2 and the normalizer),
+        normalizer {"mins", "maxs"}, env_id, env_spec, training (steps, losses, the closure,
+        diffusion checkpoint and dataset with their content hashes), provenance, content_hash
+    """
+    payload: dict[str, Any] = {
+        "format": FORMAT,
+        "config": critic.config.to_dict(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in critic.state_dict().items()},
+        "normalizer": critic.normalizer.to_state(),
+        "env_id": env_id,
+        "env_spec": dict(env_spec),
+        "training": dict(training),
+    }
+    digest = content_hash(payload)
+    payload["content_hash"] = digest
+    if provenance is not None:
+        payload["provenance"] = {**provenance, "content_hash": digest}
+    return payload
+
+
+def save_critic(path: str | os.PathLike[str], payload: Mapping[str, Any], *,
+                force: bool = False) -> None:
+    """Write a :func:`critic_payload` atomically (refuses an existing file unless ``force``)."""
+    save_torch_atomic(path, payload, force=force)
+
+
+@dataclass
+class LoadedCritic:
+    """A loaded critic checkpoint: the twin critic (eval mode) and its metadata."""
+
+    critic: TwinCritic
+    env_id: str
+    env_spec: dict[str, Any]
+    training: dict[str, Any]
+    content_hash: str | None
+    path: Path
+
+    @property
+    def config(self) -> CriticConfig:
+        return self.critic.config
+
+
+def critic_from_payload(payload: Mapping[str, Any], *, where: str = "<checkpoint>"
+                        ) -> TwinCritic:
+    """Rebuild the twin critic of a checkpoint dict (CPU, eval mode)."""
+    if payload.get("format") != FORMAT:
+        raise InputError(f"not a critic checkpoint (format {payload.get('format')!r}, "
+                         f"expected {FORMAT!r})", path=where)
+    try:
+        config = CriticConfig.from_dict(dict(payload["config"]))
+        normalizer = LimitsNormalizer.from_state(dict(payload["normalizer"]))
+        critic = TwinCritic(config, normalizer)
+        critic.load_state_dict(dict(payload["state_dict"]))
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"damaged critic checkpoint ({detail[:200]})", path=where) from None
+    return critic.eval()
+
+
+def load_critic(path: str | os.PathLike[str], *, device: str | torch.device = "cpu",
+                env_id: str | None = None) -> LoadedCritic:
+    """Load a critic checkpoint (``torch.load(weights_only=True)``); with ``env_id`` given,
+    refuse (InputError, exit 2) a critic trained for another env."""
+    p = Path(path)
+    payload = load_torch(p, what="critic checkpoint")
+    critic = critic_from_payload(payload, where=str(p))
+    ck_env = str(payload.get("env_id"))
+    if env_id is not None and ck_env != env_id:
+        raise InputError(f"critic is for env '{ck_env}', not '{env_id}'", path=str(p))
+    return LoadedCritic(critic=critic.to(device), env_id=ck_env,
+                        env_spec=dict(payload.get("env_spec") or {}),
+                        training=dict(payload.get("training") or {}),
+                        content_hash=payload.get("content_hash"), path=p)

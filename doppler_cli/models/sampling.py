@@ -1,0 +1,240 @@
+"""Sampling options: i.i.d. batches and diversity-guided batches (Algorithm 2), one loop.
+
+Every sampler draws ``M`` options for each of ``B`` start states at once and returns
+``(B, M, H, D)`` trajectories of ``[action, obs]`` steps (data units unless ``normalized``).
+
+The reverse loop is DDPM with x0 prediction. With an x0-predicting denoiser the Tweedie
+estimate ``x0_hat`` of Algorithm 2 is the network's (clipped, start-inpainted) output itself.
+A **guide** plugs into the loop: ``guide(x0_hat, i) -> objective`` where ``x0_hat`` is the
+normalized ``(B, M, H, D)`` estimate at reverse step ``i`` (T-1 ... 0) and the objective has
+shape ``(B, M)`` (per sample) or ``(B,)`` (per batch of M); after the reverse step,
+
+    x_{i-1} <- x_{i-1} + zeta_i * grad_{x_i} sum(objective)      (autograd through the net)
+
+and the start is inpainted again. ``zeta_i = 0`` for the last ``off_last`` steps (i < 2 by
+default, as in the reference), and any step with ``zeta_i = 0`` skips autograd entirely, so
+``zeta = 0`` reproduces i.i.d. sampling bit for bit with the same generator. Diversity guidance
+is the guide :func:`logdet_diversity`; Q-guidance and the LTLDoG baselines pass their own.
+
+Diversity objective (Algorithm 2, lines 6-7): ``log det(L + eps I)`` with L the cosine Gram
+matrix of the M estimates' positions. Positions are taken relative to the (shared, inpainted)
+start and flattened over steps 1..H-1 (``relative=False`` uses them as they are): all M options
+leave the same point, and without the shift the cosine of two paths would mostly measure where
+in the scene the start lies (a start far from the origin gives cos ~ 1 for any two paths) rather
+than where the paths go. The guard: cosine features are normalized with a floor on the norm
+(an option that does not move has a finite gradient), ``eps I`` keeps ``L + eps I`` positive
+definite so the log-determinant is finite (``L`` is a Gram matrix, PSD), a non-finite gradient
+is zeroed, and ``max_grad_norm`` optionally clips each sample's step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
+
+import torch
+from torch import Tensor
+
+from .diffusion import OptionDiffusion
+
+Guide = Callable[[Tensor, int], Tensor]
+
+DEFAULT_ZETA = 1.0
+DEFAULT_EPS = 1e-3
+DEFAULT_OFF_LAST = 2
+_NORM_FLOOR = 1e-3
+
+
+def zeta_schedule(
+    zeta: float | Sequence[float], n_steps: int, off_last: int = DEFAULT_OFF_LAST
+) -> list[float]:
+    """Per-step guidance scales, index i = reverse step (T-1 ... 0): a constant or a sequence
+    of T values, zero where ``i < off_last``."""
+    if isinstance(zeta, (int, float)):
+        z = [float(zeta)] * n_steps
+    else:
+        z = [float(v) for v in zeta]
+        if len(z) != n_steps:
+            raise ValueError(f"zeta needs {n_steps} values (one per diffusion step), got {len(z)}")
+    return [0.0 if i < off_last else z[i] for i in range(n_steps)]
+
+
+def logdet_diversity(
+    x0_hat: Tensor,
+    channels: Sequence[int],
+    *,
+    eps: float = DEFAULT_EPS,
+    relative: bool = True,
+) -> Tensor:
+    """``log det(L + eps I)`` per batch: x0_hat (B, M, H, D) -> (B,).
+
+    ``L[u, v] = cos(p_u, p_v)`` over the M flattened position paths ``p`` (``channels`` of
+    each step; relative to step 0 unless ``relative=False``). See the module docstring.
+    """
+    b, m, h, _ = x0_hat.shape
+    pos = x0_hat[..., list(channels)]
+    if relative:
+        pos = pos[:, :, 1:] - pos[:, :, :1]
+    feats = pos.reshape(b, m, -1)
+    norm = feats.norm(dim=-1, keepdim=True).clamp_min(_NORM_FLOOR)
+    unit = feats / norm
+    gram = unit @ unit.transpose(1, 2)
+    eye = torch.eye(m, dtype=gram.dtype, device=gram.device)
+    return torch.logdet(gram + eps * eye)
+
+
+def diversity_guide(
+    model: OptionDiffusion, *, eps: float = DEFAULT_EPS, relative: bool = True
+) -> Guide:
+    """The guide of Algorithm 2 for ``model``'s position channels."""
+    channels = model.config.position_channels
+
+    def guide(x0_hat: Tensor, i: int) -> Tensor:
+        return logdet_diversity(x0_hat, channels, eps=eps, relative=relative)
+
+    return guide
+
+
+def _prefer_native_conv(model: OptionDiffusion, n: int, device: torch.device) -> bool:
+    """Whether oneDNN convolutions should be off for a batch of n trajectories.
+
+    oneDNN costs ~0.1 ms per Conv1d call whatever the size (measured on the 2-core CPU
+    machines, one thread), which is most of a decision's latency at M = 4; torch's native
+    convolution is 2x faster there but falls off a cliff above ~8 small-preset samples
+    (BENCHMARKS.md, Diffusion). The rule keeps native for n * width <= 512.
+    """
+    width = model.config.dim * max(model.config.dim_mults)
+    return device.type == "cpu" and n * width <= 512
+
+
+@contextlib.contextmanager
+def _onednn(enabled: bool) -> Iterator[None]:
+    """Turn oneDNN off for a block (never on, when the user has turned it off). Not
+    ``torch.backends.mkldnn.flags``: that also sets TF32 and warns about Intel GPUs."""
+    old = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = bool(old and enabled)
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = old
+
+
+def _step_features(model: OptionDiffusion, device: torch.device) -> list[list[Tensor]]:
+    """Time biases of every block at every step, as views (1, C, 1) indexed [step][block]."""
+    t = torch.arange(model.n_steps, device=device)
+    per_block = [f.unsqueeze(1).unbind(0) for f in model.net.time_features(t)]
+    return [list(fs) for fs in zip(*per_block, strict=True)]
+
+
+def sample(
+    model: OptionDiffusion,
+    start_obs: Tensor,
+    m: int = 1,
+    *,
+    guide: Guide | None = None,
+    zeta: float | Sequence[float] = DEFAULT_ZETA,
+    off_last: int = DEFAULT_OFF_LAST,
+    max_grad_norm: float | None = None,
+    generator: torch.Generator | None = None,
+    normalized: bool = False,
+    callback: Callable[[int, Tensor, Tensor], None] | None = None,
+) -> Tensor:
+    """M options for each start obs (B, obs_dim) (data units) -> (B, M, H, D).
+
+    Without ``guide`` (or with all-zero ``zeta``) this is i.i.d. DDPM sampling under
+    ``torch.inference_mode``; with one it is guided batch sampling (module docstring).
+    ``generator`` (on the model's device) makes the draw reproducible; ``normalized``
+    returns [-1, 1] units instead of data units. ``callback(i, x_i, x0_hat)`` sees every
+    reverse step's input and estimate (normalized, channels layout (B*M, D, H); for
+    visualizing the chain and for tests). The model should be in eval mode.
+    """
+    if start_obs.ndim != 2 or start_obs.shape[1] != model.config.obs_dim:
+        raise ValueError(f"start_obs must be (B, {model.config.obs_dim}), "
+                         f"got {tuple(start_obs.shape)}")
+    if m < 1:
+        raise ValueError("m must be >= 1")
+    cfg = model.config
+    n_steps = model.n_steps
+    device = model.mask.device
+    zetas = zeta_schedule(zeta, n_steps, off_last) if guide is not None else [0.0] * n_steps
+    guided = any(z != 0.0 for z in zetas)
+    b = start_obs.shape[0]
+    n = b * m
+    shape = (n, cfg.transition_dim, cfg.horizon)
+    coef1, coef2, std = model.coef1, model.coef2, model.std
+
+    native = _prefer_native_conv(model, n, device)
+    with torch.inference_mode(not guided), torch.no_grad(), _onednn(not native):
+        cond = model.start_condition(start_obs.to(device=device, dtype=torch.float32))
+        if m > 1:
+            cond = cond.repeat_interleave(m, dim=0)
+        feats = _step_features(model, device)
+        x = model.inpaint(torch.randn(shape, generator=generator, device=device), cond)
+        x0 = x
+        for i in reversed(range(n_steps)):
+            z = zetas[i]
+            if z == 0.0:
+                x0 = model.predict_x0(x, cond, feats=feats[i])
+                grad = None
+            else:
+                x_req = x.detach().requires_grad_(True)
+                with torch.enable_grad():
+                    x0 = model.predict_x0(x_req, cond, feats=feats[i])
+                    assert guide is not None
+                    view = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
+                    objective = guide(view, i)
+                    (grad,) = torch.autograd.grad(objective.sum(), x_req)
+                x0 = x0.detach()
+            if callback is not None:
+                callback(i, x, x0)
+            if i == 0:
+                break  # Algorithm 2 returns the last x0_hat; the t = 0 posterior mean is x0_hat.
+            x = coef1[i] * x0 + coef2[i] * x
+            x.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
+            if grad is not None:
+                grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+                if max_grad_norm is not None:
+                    norms = grad.flatten(1).norm(dim=1).clamp_min(1e-12).view(-1, 1, 1)
+                    grad = grad * (max_grad_norm / norms).clamp(max=1.0)
+                x.add_(grad, alpha=z)
+            x = model.inpaint(x, cond)
+        out = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
+        if not normalized:
+            out = model.unnormalize(out)
+    # Cloned outside inference mode: callers (the critic) may feed it to autograd, which
+    # refuses inference tensors.
+    return out.contiguous() if guided else out.clone(memory_format=torch.contiguous_format)
+
+
+def sample_iid(
+    model: OptionDiffusion,
+    start_obs: Tensor,
+    m: int = 1,
+    *,
+    generator: torch.Generator | None = None,
+    normalized: bool = False,
+) -> Tensor:
+    """M independent options per start (B, obs_dim) -> (B, M, H, D)."""
+    return sample(model, start_obs, m, generator=generator, normalized=normalized)
+
+
+def sample_diverse(
+    model: OptionDiffusion,
+    start_obs: Tensor,
+    m: int = 4,
+    *,
+    zeta: float | Sequence[float] = DEFAULT_ZETA,
+    eps: float = DEFAULT_EPS,
+    off_last: int = DEFAULT_OFF_LAST,
+    relative: bool = True,
+    max_grad_norm: float | None = None,
+    generator: torch.Generator | None = None,
+    normalized: bool = False,
+) -> Tensor:
+    """Diversity-guided batch sampling (Algorithm 2): M options per start -> (B, M, H, D)."""
+    return sample(
+        model, start_obs, m,
+        guide=diversity_guide(model, eps=eps, relative=relative),
+        zeta=zeta, off_last=off_last, max_grad_norm=max_grad_norm,
+        generator=generator, normalized=normalized,
+    )

@@ -1,0 +1,296 @@
+"""The methods ``plan --method`` can run, behind one interface, and the models they load.
+
+A :class:`Method` turns a batch of decision points -- states ``(n, obs_dim)`` in data units and
+the formula each episode still has to satisfy -- into one trajectory per episode to execute
+(``Decision.plans`` (n, H, D), ``[action, obs]`` rows in data units, row 0 at the state). The
+planner (:mod:`.planner`) owns everything else: executing the trajectory (tracking its states,
+or applying its actions), labelling, progressing the formula, replanning, stopping. So a new
+method is one class and one :func:`register` call; the baselines issue adds ``diffuser``,
+``ltldog-s``, ``ltldog-r``, ``q-guidance`` and ``diffusion-policy`` the same way:
+
+* an **option method** (:class:`OptionMethod`) proposes M options per state and picks the best
+  by the critic (``doppler``: diversity-guided sampling; ``doppler-iid``: i.i.d.;
+  ``q-guidance`` would pass its own guide to ``models.sampling.sample``);
+* a **long-horizon baseline** sets ``open_loop = True`` (plan once, run it to its end, as the
+  paper runs Diffuser and LTLDoG) and ``requires`` the model roles it loads (e.g. a
+  ``plan.pt`` long-horizon diffusion model, registered with :func:`register_model_role`);
+* ``execution = "actions"`` applies the planned actions instead of tracking the planned states
+  (Diffusion Policy).
+
+Every batch of decisions is ONE sampler call over all n states x M options and ONE critic call:
+per-call overhead, not arithmetic, dominates CPU sampling (DESIGN §6 CPU budget).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from doppler_cli.errors import InputError
+from doppler_cli.ltl import Formula
+
+if TYPE_CHECKING:  # torch is imported where a method runs, not when the CLI starts
+    import torch
+
+__all__ = [
+    "MODEL_ROLES",
+    "Decision",
+    "Method",
+    "ModelFile",
+    "Models",
+    "OptionMethod",
+    "get_method",
+    "load_models",
+    "method_names",
+    "register",
+    "register_model_role",
+]
+
+
+# -- models -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ModelFile:
+    """One model role: the file it is read from inside ``--models RUN/`` and its loader
+    ``loader(path, device, env_id) -> loaded object`` exposing ``content_hash``."""
+
+    filename: str
+    loader: Callable[[Path, str, str | None], Any]
+
+
+def _load_diffusion(path: Path, device: str, env_id: str | None) -> Any:
+    from doppler_cli.models.checkpoint import load_diffusion
+
+    return load_diffusion(path, device=device, env_id=env_id)
+
+
+def _load_critic(path: Path, device: str, env_id: str | None) -> Any:
+    from doppler_cli.models.critic import load_critic
+
+    return load_critic(path, device=device, env_id=env_id)
+
+
+MODEL_ROLES: dict[str, ModelFile] = {
+    "diffusion": ModelFile("diffusion.pt", _load_diffusion),
+    "critic": ModelFile("critic.pt", _load_critic),
+}
+
+
+def register_model_role(role: str, filename: str,
+                        loader: Callable[[Path, str, str | None], Any]) -> None:
+    """Declare a model file a method may require (e.g. ``plan`` -> ``plan.pt``)."""
+    MODEL_ROLES[role] = ModelFile(filename, loader)
+
+
+@dataclass
+class Models:
+    """The loaded models of a run folder, by role, with their paths and content hashes."""
+
+    loaded: dict[str, Any]
+    device: str = "cpu"
+
+    def __getitem__(self, role: str) -> Any:
+        if role not in self.loaded:
+            raise KeyError(f"model role '{role}' was not loaded")
+        return self.loaded[role]
+
+    def __contains__(self, role: object) -> bool:
+        return role in self.loaded
+
+    @property
+    def files(self) -> dict[str, dict[str, str | None]]:
+        """``{role: {"path", "content_hash"}}``: what a plan record names."""
+        return {role: {"path": str(m.path), "content_hash": m.content_hash}
+                for role, m in sorted(self.loaded.items())}
+
+    @property
+    def env_id(self) -> str:
+        return next(iter(self.loaded.values())).env_id
+
+
+def load_models(run_dir: str | os.PathLike[str] | None, roles: Sequence[str], *,
+                env_id: str | None = None, device: str = "cpu",
+                paths: Mapping[str, str | os.PathLike[str]] | None = None,
+                expect: Mapping[str, str | None] | None = None) -> Models:
+    """Load ``roles`` from ``run_dir`` (each role's default file name) or from ``paths``.
+
+    ``env_id`` refuses models of another env; ``expect`` maps roles to the content hashes a
+    plan record names, and a model whose hash differs is refused (InputError, exit 2): a
+    rollout must replan with exactly the models that made the plan. The diffusion model and
+    the critic must agree on the horizon and units (the critic is trained on that model's
+    options).
+    """
+    loaded: dict[str, Any] = {}
+    for role in roles:
+        if role not in MODEL_ROLES:
+            raise InputError(f"unknown model role '{role}' (known: {', '.join(MODEL_ROLES)})")
+        spec = MODEL_ROLES[role]
+        if paths is not None and role in paths:
+            path = Path(paths[role])
+        elif run_dir is not None:
+            path = Path(run_dir) / spec.filename
+        else:
+            raise InputError(f"no path for the {role} model (give --models RUN/)")
+        if run_dir is not None and not Path(run_dir).is_dir():
+            raise InputError("not a directory (--models names a run folder holding "
+                             f"{', '.join(MODEL_ROLES[r].filename for r in roles)})",
+                             path=str(run_dir))
+        if not path.exists():
+            raise InputError(f"no {role} model here (expected {spec.filename} in the run "
+                             "folder)", path=str(path))
+        model = spec.loader(path, device, env_id)
+        if expect is not None and role in expect and expect[role] != model.content_hash:
+            raise InputError(
+                f"{role} model has content hash {model.content_hash}, but the plan record "
+                f"was made with {expect[role]} (an incompatible or retrained model; plan again "
+                "with these models)", path=str(path))
+        loaded[role] = model
+    _check_compatible(loaded)
+    return Models(loaded=loaded, device=device)
+
+
+def _check_compatible(loaded: Mapping[str, Any]) -> None:
+    if "diffusion" in loaded and "critic" in loaded:
+        d, c = loaded["diffusion"], loaded["critic"]
+        dc, cc = d.model.config, c.config
+        if d.env_id != c.env_id:
+            raise InputError(f"critic is for env '{c.env_id}', the diffusion model for "
+                             f"'{d.env_id}'", path=str(c.path))
+        if (dc.horizon, dc.obs_dim, dc.act_dim) != (cc.horizon, cc.obs_dim, cc.act_dim):
+            raise InputError(
+                f"critic expects options of horizon {cc.horizon} with obs_dim {cc.obs_dim} / "
+                f"act_dim {cc.act_dim}, the diffusion model makes horizon {dc.horizon}, "
+                f"{dc.obs_dim} / {dc.act_dim}", path=str(c.path))
+        inputs = c.training.get("inputs")
+        trained_on = inputs.get("diffusion_hash") if isinstance(inputs, dict) else None
+        if trained_on and d.content_hash and trained_on != d.content_hash:
+            raise InputError(f"critic was trained on diffusion model {trained_on}, not on "
+                             f"{d.content_hash}", path=str(c.path))
+
+
+# -- methods ------------------------------------------------------------------------------------
+@dataclass
+class Decision:
+    """What a method decided for n episodes: the trajectory each executes (data units,
+    ``[action, obs]`` rows, row 0 at the decision state), the chosen option's score (the
+    critic's Q, NaN when there is none) and, for option methods, all candidates."""
+
+    plans: np.ndarray
+    scores: np.ndarray
+    candidates: np.ndarray | None = None
+
+
+class Method:
+    """A planning method. Subclasses set the class attributes and implement :meth:`decide`."""
+
+    name: ClassVar[str]
+    summary: ClassVar[str] = ""
+    requires: ClassVar[tuple[str, ...]] = ("diffusion", "critic")
+    open_loop: ClassVar[bool] = False
+    execution: ClassVar[str] = "track"
+    default_m: ClassVar[int] = 4
+
+    def horizon(self, models: Models) -> int:
+        """Rows H of the trajectories :meth:`decide` returns (k + 1 for options)."""
+        return int(models["diffusion"].model.config.horizon)
+
+    def settings(self, m: int, zeta: float) -> dict[str, Any]:
+        """The method's settings as recorded in plan records and results."""
+        return {"m": int(m), "zeta": float(zeta)}
+
+    def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
+               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+        raise NotImplementedError
+
+
+@dataclass
+class OptionMethod(Method):
+    """Propose M options per state with the diffusion model and execute the critic's argmax:
+    ``o* = argmax_o Q1(s, φ, o)`` (DOPPLER's deployment rule)."""
+
+    propose_fn: Callable[..., torch.Tensor] | None = None
+
+    def propose(self, models: Models, start: torch.Tensor, settings: Mapping[str, Any],
+                generator: torch.Generator) -> torch.Tensor:
+        """(n, obs_dim) -> (n, M, H, D) option trajectories in data units."""
+        assert self.propose_fn is not None, f"{self.name}: no option proposer"
+        return self.propose_fn(models["diffusion"].model, start, settings, generator)
+
+    def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
+               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+        import torch
+
+        from doppler_cli.models.critic import score
+
+        device = models.device
+        start = torch.as_tensor(np.asarray(states, dtype=np.float32), device=device)
+        options = self.propose(models, start, settings, generator)
+        q = score(models["critic"].critic, start, list(formulas), options)
+        best = torch.argmax(q, dim=1)
+        rows = torch.arange(len(best), device=q.device)
+        plans = options[rows, best].detach().cpu().numpy().astype(np.float64)
+        return Decision(plans=plans, scores=q[rows, best].detach().cpu().numpy(),
+                        candidates=options.detach().cpu().numpy())
+
+
+def _diverse(model: Any, start: torch.Tensor, settings: Mapping[str, Any],
+             generator: torch.Generator) -> torch.Tensor:
+    from doppler_cli.models.sampling import sample_diverse
+
+    return sample_diverse(model, start, m=int(settings["m"]), zeta=float(settings["zeta"]),
+                          generator=generator)
+
+
+def _iid(model: Any, start: torch.Tensor, settings: Mapping[str, Any],
+         generator: torch.Generator) -> torch.Tensor:
+    from doppler_cli.models.sampling import sample_iid
+
+    return sample_iid(model, start, m=int(settings["m"]), generator=generator)
+
+
+@dataclass
+class DopplerMethod(OptionMethod):
+    name: ClassVar[str] = "doppler"
+    summary: ClassVar[str] = ("DOPPLER: M diversity-guided options (Algorithm 2, zeta = 1), "
+                              "argmax of the option critic, receding horizon")
+    propose_fn: Callable[..., torch.Tensor] = field(default=_diverse)
+
+
+@dataclass
+class DopplerIIDMethod(OptionMethod):
+    name: ClassVar[str] = "doppler-iid"
+    summary: ClassVar[str] = ("DOPPLER without diversity: M i.i.d. options, argmax of the "
+                              "option critic (the paper's 'w.o. diversity' ablation)")
+    propose_fn: Callable[..., torch.Tensor] = field(default=_iid)
+
+    def settings(self, m: int, zeta: float) -> dict[str, Any]:
+        return {"m": int(m), "zeta": 0.0}  # zeta has no effect: recorded as what ran
+
+
+_REGISTRY: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    """Add a method to the registry (``plan --method NAME``); returns it."""
+    _REGISTRY[method.name] = method
+    return method
+
+
+def method_names() -> list[str]:
+    """Registered method names, in registration order."""
+    return list(_REGISTRY)
+
+
+def get_method(name: str) -> Method:
+    """The registered method ``name``; InputError listing the known ones otherwise."""
+    if name not in _REGISTRY:
+        raise InputError(f"unknown method '{name}' (known: {', '.join(_REGISTRY)})")
+    return _REGISTRY[name]
+
+
+register(DopplerMethod())
+register(DopplerIIDMethod())

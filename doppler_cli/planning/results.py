@@ -1,0 +1,194 @@
+"""Rollout results (DESIGN §3): episodes in the dataset layout, plus the resume store.
+
+Arrays (one row per state; an episode of n steps has n + 1 rows, s_0..s_n)::
+
+    data/obs (T, obs_dim) f32   data/action (T, act_dim) f32 (row t -> t+1; 0 on the last row
+    data/sim_state (T, S) f64   and on a teleport)      data/labels (T, P) u8 (judged by)
+    data/perturbed (T,) u8      1 where the transition from this row was a teleport
+    meta/episode_ends (E,)      cumulative row counts
+    meta/task, meta/formula, meta/split, meta/final_formula      (E,) text
+    meta/verdict, meta/end, meta/verdict_limit, meta/end_limit   (E,) text
+    meta/steps, meta/steps_limit, meta/replans, meta/perturbations, meta/start_index,
+    meta/seed                                                    (E,) int64
+    meta/plan_verdict, meta/plan_end, meta/plan_verdict_limit    (E,) text ("" without a plan)
+    meta/plan_steps                                              (E,) int64 (-1 without)
+
+Root attrs: env_id, env_spec, propositions, regions, method, settings, planner, models,
+rollout (seed, perturb, control noise), perturbation_events, provenance. ``doppler report``
+reads the planning column from ``meta/plan_*`` (copied from the plan records) and the rollout
+column from the rest, so one results artifact holds a method's whole Table I row.
+
+The resume store (:class:`ChunkStore`) keeps each finished chunk of episodes beside the output
+(``.<name>.partial/chunk-NNNNN.npz`` + ``.json``) so ``rollout --resume`` skips them; a chunk
+is accepted only if its episode keys are the ones the stream puts in that chunk now.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doppler_cli.artifacts.atomic import atomic_output
+from doppler_cli.errors import InputError
+
+from .perturb import PerturbEvent
+from .planner import EpisodeResult, EpisodeSpec
+from .records import PlanRecord
+
+__all__ = ["ChunkStore", "results_arrays", "summary_line"]
+
+_TEXT = ("task", "formula", "split", "final_formula", "verdict", "end", "verdict_limit",
+         "end_limit", "plan_verdict", "plan_end", "plan_verdict_limit")
+_INTS = ("steps", "steps_limit", "replans", "perturbations", "start_index", "seed",
+         "plan_steps")
+
+
+def episode_meta(result: EpisodeResult, record: PlanRecord) -> dict[str, Any]:
+    """The per-episode values of one result (the ``meta/*`` rows)."""
+    raw = record.raw
+    plan_steps = raw.get("steps")
+    return {
+        "task": record.task, "formula": str(record.formula), "split": record.split,
+        "final_formula": result.final_formula, "verdict": result.verdict, "end": result.end,
+        "verdict_limit": result.verdict_limit, "end_limit": result.end_limit,
+        "plan_verdict": str(raw.get("verdict") or ""), "plan_end": str(raw.get("end") or ""),
+        "plan_verdict_limit": str(raw.get("verdict_limit") or ""),
+        "steps": result.steps, "steps_limit": result.steps_limit, "replans": result.replans,
+        "perturbations": len(result.perturbations), "start_index": record.start_index,
+        "seed": result.spec.seed,
+        "plan_steps": int(plan_steps) if isinstance(plan_steps, int) else -1,
+    }
+
+
+def summary_line(result: EpisodeResult, record: PlanRecord) -> dict[str, Any]:
+    """The JSON line ``rollout`` prints per episode."""
+    meta = episode_meta(result, record)
+    return {
+        "task": meta["task"], "start_index": meta["start_index"], "split": meta["split"],
+        "formula": meta["formula"], "verdict": meta["verdict"], "end": meta["end"],
+        "steps": meta["steps"], "verdict_limit": meta["verdict_limit"],
+        "replans": meta["replans"], "perturbations": meta["perturbations"],
+        "plan_verdict": meta["plan_verdict"] or None, "seed": meta["seed"],
+    }
+
+
+def results_arrays(results: Sequence[EpisodeResult], records: Sequence[PlanRecord]
+                   ) -> dict[str, np.ndarray]:
+    """Stack episodes into the rollout results layout (module docstring)."""
+    if not results:
+        raise ValueError("no episodes")
+    lengths = [len(r.obs) for r in results]
+    arrays: dict[str, np.ndarray] = {
+        "data/obs": np.concatenate([r.obs for r in results]).astype(np.float32),
+        "data/action": np.concatenate([r.action for r in results]).astype(np.float32),
+        "data/sim_state": np.concatenate([
+            r.sim_state if r.sim_state is not None else np.zeros((len(r.obs), 0))
+            for r in results]).astype(np.float64),
+        "data/labels": np.concatenate([r.labels for r in results]).astype(np.uint8),
+        "data/perturbed": np.concatenate([r.perturbed for r in results]).astype(np.uint8),
+        "meta/episode_ends": np.cumsum(lengths).astype(np.int64),
+    }
+    metas = [episode_meta(r, rec) for r, rec in zip(results, records, strict=True)]
+    for name in _TEXT:
+        arrays[f"meta/{name}"] = np.array([m[name] for m in metas], dtype=str)
+    for name in _INTS:
+        arrays[f"meta/{name}"] = np.array([m[name] for m in metas], dtype=np.int64)
+    return arrays
+
+
+def perturbation_events(results: Sequence[EpisodeResult], offset: int = 0
+                        ) -> list[dict[str, Any]]:
+    """Every perturbation, with its episode number."""
+    return [{"episode": offset + i, **e.to_dict()} for i, r in enumerate(results)
+            for e in r.perturbations]
+
+
+# -- resume -------------------------------------------------------------------------------------
+class ChunkStore:
+    """Finished chunks of a rollout beside its output, for ``--resume``."""
+
+    def __init__(self, output: Path, fingerprint: Mapping[str, Any]) -> None:
+        self.dir = output.with_name(f".{output.name}.partial")
+        self.fingerprint = json.loads(json.dumps(dict(fingerprint), sort_keys=True))
+
+    def open(self, resume: bool) -> int:
+        """Prepare the store; with ``resume`` keep what matches and return the chunks found.
+        Without it any earlier store is discarded (a fresh run)."""
+        meta = self.dir / "run.json"
+        if self.dir.exists() and resume and meta.exists():
+            try:
+                old = json.loads(meta.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError):
+                old = None
+            if old != self.fingerprint:
+                raise InputError("the unfinished rollout there was run with other settings, "
+                                 "seed or models; rerun without --resume (or with the same "
+                                 "flags)", path=str(self.dir))
+            return len(list(self.dir.glob("chunk-*.json")))
+        if self.dir.exists():
+            shutil.rmtree(self.dir)
+        self.dir.mkdir(parents=True)
+        meta.write_text(json.dumps(self.fingerprint, sort_keys=True), encoding="utf-8")
+        return 0
+
+    def _paths(self, index: int) -> tuple[Path, Path]:
+        return self.dir / f"chunk-{index:05d}.npz", self.dir / f"chunk-{index:05d}.json"
+
+    def save(self, index: int, results: Sequence[EpisodeResult]) -> None:
+        """Store a finished chunk (the .json is written last: it marks the chunk complete)."""
+        npz, js = self._paths(index)
+        arrays: dict[str, np.ndarray] = {}
+        info = []
+        for j, r in enumerate(results):
+            arrays[f"{j}/obs"] = r.obs
+            arrays[f"{j}/action"] = r.action
+            arrays[f"{j}/labels"] = r.labels
+            arrays[f"{j}/perturbed"] = r.perturbed
+            if r.sim_state is not None:
+                arrays[f"{j}/sim_state"] = r.sim_state
+            info.append({
+                "key": r.spec.key, "end": r.end, "verdict": r.verdict, "steps": r.steps,
+                "final_formula": r.final_formula, "end_limit": r.end_limit,
+                "verdict_limit": r.verdict_limit, "steps_limit": r.steps_limit,
+                "decision_steps": r.decision_steps, "scores": r.scores,
+                "perturbations": [e.to_dict() for e in r.perturbations]})
+        with atomic_output(npz, force=True) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        with atomic_output(js, force=True) as tmp:
+            tmp.write_text(json.dumps(info), encoding="utf-8")
+
+    def load(self, index: int, specs: Sequence[EpisodeSpec]) -> list[EpisodeResult] | None:
+        """The stored chunk if it holds exactly these episodes, else None (rerun it)."""
+        npz, js = self._paths(index)
+        if not js.exists() or not npz.exists():
+            return None
+        try:
+            info = json.loads(js.read_text(encoding="utf-8"))
+            data = np.load(npz, allow_pickle=False)
+        except (OSError, ValueError, json.JSONDecodeError):
+            return None
+        if [i["key"] for i in info] != [s.key for s in specs]:
+            return None
+        out = []
+        for j, (i, spec) in enumerate(zip(info, specs, strict=True)):
+            out.append(EpisodeResult(
+                spec=spec, obs=data[f"{j}/obs"], action=data[f"{j}/action"],
+                labels=data[f"{j}/labels"], perturbed=data[f"{j}/perturbed"],
+                sim_state=data[f"{j}/sim_state"] if f"{j}/sim_state" in data else None,
+                end=i["end"], verdict=i["verdict"], steps=i["steps"],
+                final_formula=i["final_formula"], end_limit=i["end_limit"],
+                verdict_limit=i["verdict_limit"], steps_limit=i["steps_limit"],
+                decision_steps=list(i["decision_steps"]), scores=list(i["scores"]),
+                perturbations=[PerturbEvent(step=e["step"], source=tuple(e["from"]),
+                                            target=tuple(e["to"]), near=e["near"],
+                                            formula=e["formula"])
+                               for e in i["perturbations"]]))
+        return out
+
+    def remove(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)

@@ -1,0 +1,212 @@
+"""Metrics and the report from hand-made rollout results: rates, mean ± std over seeds,
+shards = merged, duplicates, the paper column, figures; region roles; episode videos."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from doppler_cli.artifacts import part_name, write_dataset
+from doppler_cli.cli import main
+from doppler_cli.evaluation.metrics import group_metrics, load_results
+from doppler_cli.evaluation.report import build_report, write_report
+from doppler_cli.evaluation.roles import region_roles
+from doppler_cli.ltl import parse, progress
+
+PROPS = [f"p{i}" for i in range(6)]
+
+
+def _episode_rows(n: int, k: int) -> dict[str, np.ndarray]:
+    # a short straight path; the last row in p0 for a satisfied ~p3 U p0
+    xy = np.linspace([1.95, 2.4], [1.95, 1.15], n + 1)
+    obs = np.concatenate([xy, np.zeros((n + 1, 2))], axis=1).astype(np.float32)
+    labels = np.zeros((n + 1, 6), np.uint8)
+    labels[-1, k] = 1
+    return {"obs": obs, "labels": labels}
+
+
+def fake_results(path, method: str, seed: int, episodes: list[tuple], *, perturb=False,
+                 settings=None):
+    """episodes: (task, split, verdict, end, steps, plan_verdict, plan_end, plan_steps)."""
+    rows = [_episode_rows(e[4], 0 if e[2] == "satisfied" else 3) for e in episodes]
+    lengths = [len(r["obs"]) for r in rows]
+    arrays = {
+        "data/obs": np.concatenate([r["obs"] for r in rows]),
+        "data/action": np.zeros((sum(lengths), 2), np.float32),
+        "data/sim_state": np.concatenate([r["obs"] for r in rows]).astype(np.float64),
+        "data/labels": np.concatenate([r["labels"] for r in rows]),
+        "data/perturbed": np.zeros(sum(lengths), np.uint8),
+        "meta/episode_ends": np.cumsum(lengths).astype(np.int64),
+    }
+    cols = list(zip(*episodes, strict=True))
+    for name, col in (("task", 0), ("split", 1), ("verdict", 2), ("end", 3),
+                      ("plan_verdict", 5), ("plan_end", 6)):
+        arrays[f"meta/{name}"] = np.array(cols[col], dtype=str)
+    arrays["meta/verdict_limit"] = arrays["meta/verdict"]
+    arrays["meta/plan_verdict_limit"] = arrays["meta/plan_verdict"]
+    arrays["meta/end_limit"] = arrays["meta/end"]
+    arrays["meta/formula"] = np.array(["~p3 U p0"] * len(episodes), dtype=str)
+    arrays["meta/final_formula"] = np.array(["true"] * len(episodes), dtype=str)
+    arrays["meta/steps"] = np.array(cols[4], np.int64)
+    arrays["meta/steps_limit"] = np.array(cols[4], np.int64)
+    arrays["meta/plan_steps"] = np.array(cols[7], np.int64)
+    arrays["meta/start_index"] = np.array([int(t.split("#")[1]) if "#" in t else 0
+                                           for t in cols[0]], np.int64)
+    arrays["meta/task"] = np.array([t.split("#")[0] for t in cols[0]], dtype=str)
+    arrays["meta/seed"] = np.full(len(episodes), seed, np.int64)
+    arrays["meta/replans"] = np.full(len(episodes), 3, np.int64)
+    arrays["meta/perturbations"] = np.full(len(episodes), int(perturb), np.int64)
+    attrs = {"env_id": "maze2d-medium", "propositions": PROPS, "method": method,
+             "settings": settings or {"m": 4, "zeta": 1.0},
+             "rollout": {"perturb": {"count": 1} if perturb else None, "control_noise": 0.0}}
+    write_dataset(path, arrays, attrs)
+    return path
+
+
+S, V = "satisfied", "violated"
+SEED0 = [("a:1#0", "train", S, "true", 100, S, "true", 90),
+         ("a:1#1", "train", S, "true", 300, V, "false", 50),
+         ("b:2#0", "train", V, "false", 40, S, "true", 70),
+         ("c:3#0", "test", S, "true", 200, S, "true", 150)]
+SEED1 = [("a:1#0", "train", V, "open", 1550, S, "true", 80),
+         ("a:1#1", "train", S, "true", 500, S, "true", 60),
+         ("b:2#0", "train", V, "false", 20, V, "open", 1550),
+         ("c:3#0", "test", V, "false", 30, S, "true", 100)]
+
+
+@pytest.fixture
+def two_seeds(tmp_path):
+    return [fake_results(tmp_path / "s0.zarr", "doppler", 0, SEED0),
+            fake_results(tmp_path / "s1.zarr", "doppler", 1, SEED1)]
+
+
+def _train(groups):
+    (g,) = groups
+    return g.summary("train")
+
+
+def test_rates_are_per_seed_then_mean_and_std(two_seeds):
+    s = _train(group_metrics(load_results(two_seeds)))
+    # rollout: seed 0 2/3, seed 1 1/3 -> 50 ± 16.67 (population std)
+    assert s["roll_sat"]["mean"] == pytest.approx(50.0)
+    assert s["roll_sat"]["std"] == pytest.approx(100 / 6)
+    assert s["roll_sat"]["seeds"] == 2
+    # failure = went false: seed 0 1/3, seed 1 1/3 (the open one is not a failure)
+    assert s["roll_fail"]["mean"] == pytest.approx(100 / 3)
+    # steps of satisfied episodes: seed 0 mean(100, 300) = 200, seed 1: 500
+    assert s["roll_steps"]["mean"] == pytest.approx(350.0)
+    # planning: seed 0 2/3, seed 1 2/3; planning failures: seed 0 1/3, seed 1 0
+    assert s["plan_sat"]["mean"] == pytest.approx(200 / 3)
+    assert s["plan_fail"]["mean"] == pytest.approx(100 / 6)
+
+
+def test_shards_give_the_same_report_as_merged_results(tmp_path, two_seeds):
+    parts = tmp_path / "sharded"
+    parts.mkdir()
+    fake_results(parts / part_name(0, 2), "doppler", 0, SEED0[:2])
+    fake_results(parts / part_name(1, 2), "doppler", 0, SEED0[2:])
+    merged = two_seeds[0]
+    a = write_report(tmp_path / "ra", load_results([parts]), figures=False)[1]
+    b = write_report(tmp_path / "rb", load_results([merged]), figures=False)[1]
+    ja = json.loads((a / "summary.json").read_text())
+    jb = json.loads((b / "summary.json").read_text())
+    assert ja["groups"] == jb["groups"]
+    assert (a / "report.md").read_text().split("## Inputs")[0] == \
+        (b / "report.md").read_text().split("## Inputs")[0]
+
+
+def test_episodes_given_twice_count_once(tmp_path, two_seeds):
+    parts = tmp_path / "sharded"
+    parts.mkdir()
+    fake_results(parts / part_name(0, 1), "doppler", 0, SEED0)
+    once = group_metrics(load_results([two_seeds[0]]))[0].summary("train")
+    twice = group_metrics(load_results([two_seeds[0], parts]))[0].summary("train")
+    assert once == twice
+
+
+def test_groups_by_method_settings_and_condition(tmp_path, two_seeds):
+    extra = [fake_results(tmp_path / "iid.zarr", "doppler-iid", 0, SEED0),
+             fake_results(tmp_path / "pert.zarr", "doppler", 0, SEED0, perturb=True),
+             fake_results(tmp_path / "m8.zarr", "doppler", 0, SEED0,
+                          settings={"m": 8, "zeta": 1.0})]
+    groups = group_metrics(load_results([*two_seeds, *extra]))
+    labels = sorted((g.label, g.condition) for g in groups)
+    assert labels == [("doppler", "nominal"), ("doppler", "perturbed"),
+                      ("doppler (m=8)", "nominal"), ("doppler-iid", "nominal")]
+
+
+def test_table_one_layout_and_the_paper_column(two_seeds):
+    report = build_report(group_metrics(load_results(two_seeds)), paper=True)
+    t1 = report.tables[0]
+    assert t1.columns[3:] == ["Train plan", "Train rollout", "Test plan", "Test rollout",
+                              "Paper plan / rollout"]
+    (row,) = t1.rows
+    assert row[:3] == ["maze2d-medium", "doppler", "nominal"]
+    assert row[4] == "50.0 ± 16.7"
+    assert "95.3 ± 0.8 / 90.2 ± 3.3" in row[-1] and "95.7 ± 0.6 / 89.6 ± 2.1" in row[-1]
+
+
+def test_report_command_writes_tables_summary_and_figures(tmp_path, two_seeds, capsys):
+    out = tmp_path / "report"
+    assert main(["report", *map(str, two_seeds), "-o", str(out), "--paper"]) == 0
+    cap = capsys.readouterr()
+    line = json.loads(cap.out)
+    assert line["groups"][0]["train"]["rollout"] == pytest.approx(50.0)
+    assert "Satisfaction rate" in cap.err and "50.0 ± 16.7" in cap.err
+    md = (out / "report.md").read_text()
+    assert "Table I layout" in md and "satisfaction.png" in md
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == ["satisfaction.png", "trajectories-maze2d-medium-doppler.png"]
+    assert all((out / p).stat().st_size > 10_000 for p in pngs)
+    # refuses to overwrite, and nothing of a failed report is left behind
+    assert main(["report", str(two_seeds[0]), "-o", str(out)]) == 2
+    assert main(["report", str(tmp_path / "missing.zarr"), "-o", str(tmp_path / "r2")]) == 2
+    assert not (tmp_path / "r2").exists()
+
+
+def test_report_refuses_a_dataset_that_is_not_rollout_results(tmp_path, capsys):
+    from doppler_cli.envs.collect import collect
+
+    c = collect("maze2d-medium", steps=200, seed=0)
+    write_dataset(tmp_path / "data.zarr", c.arrays, c.attrs)
+    assert main(["report", str(tmp_path / "data.zarr"), "-o", str(tmp_path / "r")]) == 2
+    assert "not rollout results" in capsys.readouterr().err
+
+
+# -- roles ------------------------------------------------------------------------------------
+def test_region_roles_follow_the_progress_of_the_formula():
+    task = parse("~p2 U (p5 & (~p3 U p0))")
+    r = region_roles(task, task, PROPS)
+    assert (r["p2"], r["p5"], r["p0"], r["p3"], r["p1"]) == \
+        ("avoid", "next", "goal", "neutral", "neutral")
+    after = progress(task, {"p5"})
+    r = region_roles(task, after, PROPS)
+    assert r["p0"] == "next"
+    r = region_roles(task, parse("true"), PROPS)
+    assert r["p0"] == r["p5"] == "done" and r["p2"] == "neutral"
+    r = region_roles(parse("~p1 U p0"), parse("~p1 U p0"), PROPS)
+    assert r["p1"] == "avoid" and r["p0"] == "next"
+
+
+# -- videos -----------------------------------------------------------------------------------
+def test_episode_video_frames_have_one_size_and_the_mp4_plays(tmp_path):
+    from doppler_cli.envs.registry import make
+    from doppler_cli.envs.video import read_video_info
+    from doppler_cli.evaluation.videos import episode_frames, write_episode_video
+
+    env = make("maze2d-medium")
+    try:
+        ep = _episode_rows(30, 0)
+        perturbed = np.zeros(31, np.uint8)
+        perturbed[10] = 1
+        sim = ep["obs"].astype(np.float64)
+        frames = list(episode_frames(env, ep["obs"], sim, ep["labels"], perturbed,
+                                     "~p2 U (p5 & (~p3 U p0))", camera=False, stride=5))
+        assert len({f.shape for f in frames}) == 1 and len(frames) == 7
+        n = write_episode_video(tmp_path / "e.mp4", env, ep["obs"], sim, ep["labels"],
+                                perturbed, "~p3 U p0", title="t")
+        assert n == 31 and read_video_info(tmp_path / "e.mp4")[0] == 31
+    finally:
+        env.close()

@@ -1,0 +1,296 @@
+"""Algorithm 1: the Bellman target, a corridor with a known answer, the CLI and its refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from doppler_cli.artifacts import write_dataset
+from doppler_cli.learn.train_critic import (
+    BankTargets,
+    CriticData,
+    bellman_targets,
+    resolve_config,
+    td_targets,
+    train,
+)
+from doppler_cli.learn.windows import transitions
+from doppler_cli.ltl import build_closure
+from doppler_cli.models.critic import CriticConfig, TwinCritic, load_critic, score
+from doppler_cli.models.normalizer import LimitsNormalizer
+from doppler_cli.models.rgcn import FormulaGraphs
+
+# -- the target ---------------------------------------------------------------------------------
+
+
+def test_td_target_uses_min_of_twins_and_drops_bootstrap_on_done():
+    r = torch.tensor([0.0, 0.5, -1.0, 1.0])
+    done = torch.tensor([False, False, True, True])
+    q1 = torch.tensor([0.8, -0.2, 0.9, float("nan")])
+    q2 = torch.tensor([0.6, 0.1, 0.7, 5.0])
+    y = td_targets(r, done, q1, q2, gamma=0.9, k=3)
+    g = 0.9**3
+    torch.testing.assert_close(y, torch.tensor([g * 0.6, 0.5 + g * -0.2, -1.0, 1.0]))
+
+
+def _stub_critic(q1_fn, q2_fn) -> TwinCritic:
+    cfg = CriticConfig(obs_dim=1, act_dim=1, horizon=3, propositions=("p0",), hidden=(8,),
+                       gnn_layers=1)
+    critic = TwinCritic(cfg, LimitsNormalizer(np.zeros(2), np.ones(2)))
+    critic.q1.value = q1_fn  # type: ignore[method-assign]
+    critic.q2.value = q2_fn  # type: ignore[method-assign]
+    return critic
+
+
+def test_bellman_target_picks_argmax_of_target_q1_and_takes_the_min():
+    # Q1 scores an option by its first feature, Q2 by minus its second one.
+    critic = _stub_critic(lambda s, o, e: o[..., 0], lambda s, o, e: -o[..., 1])
+    props = torch.tensor([[[0.1, 0.0], [0.9, 0.5], [0.3, -0.9]],
+                          [[0.2, -0.5], [0.1, 0.0], [-0.4, 0.0]]])
+    graphs = FormulaGraphs(list(build_closure(["p0"], ["p0"]).formulas), ["p0"])
+    y, best = bellman_targets(
+        critic, torch.zeros(2, 1), graphs.all(), torch.zeros(2, dtype=torch.long), props,
+        torch.tensor([0.0, 0.0]), torch.tensor([False, True]), gamma=0.5, k=1,
+        noise_std=0.0, noise_clip=0.0)
+    assert best.tolist() == [1, 0]  # by Q1, not by Q2 (which prefers option 2 in row 0)
+    # row 0: min(Q1 = 0.9, Q2 = -0.5) = -0.5; row 1 is done: no bootstrap at all
+    torch.testing.assert_close(y, torch.tensor([0.5 * -0.5, 0.0]))
+
+
+def test_target_noise_is_clipped():
+    seen = {}
+
+    def q1(s, o, e):
+        seen["o"] = o
+        return o[..., 0]
+
+    critic = _stub_critic(q1, lambda s, o, e: o[..., 0])
+    props = torch.zeros(64, 1, 2)
+    graphs = FormulaGraphs(list(build_closure(["p0"], ["p0"]).formulas), ["p0"])
+    bellman_targets(critic, torch.zeros(64, 1), graphs.all(), torch.zeros(64, dtype=torch.long),
+                    props, torch.zeros(64), torch.zeros(64, dtype=torch.bool), gamma=0.9, k=1,
+                    noise_std=1.0, noise_clip=0.05, generator=torch.Generator().manual_seed(0))
+    assert seen["o"].abs().max() <= 0.05 + 1e-7 and seen["o"].abs().max() > 0.04
+
+
+# -- a corridor with a known answer -------------------------------------------------------------
+H = 8  # k = 7 steps per option
+SPEED = 0.1
+
+
+def _corridor(n_episodes: int = 60, length: int = 80, seed: int = 0) -> CriticData:
+    """A 1-D corridor x in [-1, 1]: p0 at x <= -0.8, p1 at x >= 0.8. obs (x, v), action = the
+    direction (-1, 0, +1) held for a while; x moves SPEED per step."""
+    rng = np.random.default_rng(seed)
+    obs, act = [], []
+    for _ in range(n_episodes):
+        x, v = rng.uniform(-0.7, 0.7), 0.0
+        d = rng.choice([-1, 0, 1])
+        for _ in range(length):
+            if rng.random() < 0.08:
+                d = rng.choice([-1, 0, 1], p=[0.4, 0.2, 0.4])
+            obs.append((x, v))
+            act.append((float(d),))
+            nx = float(np.clip(x + SPEED * d, -1.0, 1.0))
+            x, v = nx, nx - x
+    o = np.asarray(obs, np.float32)
+    labels = np.stack([o[:, 0] <= -0.8, o[:, 0] >= 0.8], axis=1).astype(np.uint8)
+    arrays = {"data/obs": o, "data/action": np.asarray(act, np.float32),
+              "meta/episode_ends": np.arange(1, n_episodes + 1, dtype=np.int64) * length,
+              "data/labels": labels}
+    return CriticData.from_arrays(arrays, {"env_id": "corridor", "propositions": ["p0", "p1"]},
+                                  content_hash="synthetic")
+
+
+def _lines(start_obs: torch.Tensor, directions=(-1.0, 0.0, 1.0)) -> torch.Tensor:
+    """Straight options from each start: (B, len(directions), H, [action, x, v])."""
+    b = start_obs.shape[0]
+    out = torch.zeros(b, len(directions), H, 3)
+    for j, d in enumerate(directions):
+        x = start_obs[:, 0].clone()
+        v = start_obs[:, 1].clone()
+        for t in range(H):
+            out[:, j, t] = torch.stack([torch.full_like(x, d), x, v], dim=1)
+            nx = (x + SPEED * d).clamp(-1.0, 1.0)
+            x, v = nx, nx - x
+    return out
+
+
+def test_corridor_critic_ranks_the_right_option_first(tmp_path):
+    data = _corridor()
+    closure = build_closure(["~p0 U p1", "~p1 U p0"], ["p0", "p1"])
+    normalizer = LimitsNormalizer.fit(transitions(data.obs, data.action))
+
+    def propose(start_obs, m, generator):  # the injection point: a fixed option set
+        return normalizer.normalize(_lines(start_obs))
+
+    config = resolve_config("tiny", {"steps": 700, "batch_size": 64, "n_targets": 3,
+                                     "targets": "fresh", "gamma": 0.9, "holdout": 0.1,
+                                     "eval_pairs": 256, "log_every": 100, "lr": 2e-3})
+    summary = train(data, closure, config, tmp_path / "critic.pt", proposer=propose,
+                    normalizer=normalizer, horizon=H, seed=0, show_progress=False,
+                    threads=1)
+    assert summary is not None and summary["steps"] == 700
+    critic = load_critic(tmp_path / "critic.pt").critic
+    xs = torch.tensor([-0.5, -0.25, 0.0, 0.25, 0.5])
+    starts = torch.stack([xs, torch.zeros_like(xs)], dim=1)
+    options = _lines(starts)  # data units, (5, 3, H, 3): left, stay, right
+    q_right_task = score(critic, starts, "~p0 U p1", options)
+    q_left_task = score(critic, starts, "~p1 U p0", options)
+    assert q_right_task.shape == (5, 3)
+    assert (q_right_task.argmax(dim=1) == 2).all(), q_right_task
+    assert (q_left_task.argmax(dim=1) == 0).all(), q_left_task
+    # the option into the avoided region is worth about -1 near it
+    near = torch.tensor([[-0.55, 0.0]])
+    assert float(score(critic, near, "~p0 U p1", _lines(near))[0, 0]) < -0.5
+    # held-out sign agreement with the Monte-Carlo outcome
+    assert summary["heldout_agree"] > 0.8
+
+
+def test_bank_replays_its_fills_on_resume():
+    """A bank set up at step s holds what an uninterrupted run holds at step s."""
+    data = _corridor(n_episodes=10, length=40)
+
+    class FakeRun:
+        m = 2
+        starts = torch.arange(100)
+        critic = type("C", (), {"config": type("K", (), {"option_dim": 1})()})()
+
+        def propose_at_ends(self, which, gen):
+            return torch.rand(len(which), 2, 1, generator=gen)
+
+    del data
+    a = BankTargets(states=8, chunks=4, refresh=5)
+    a.setup(FakeRun(), seed=3, rank=0, step=0)
+    for step in range(23):
+        a.maintain(step)
+    b = BankTargets(states=8, chunks=4, refresh=5)
+    b.setup(FakeRun(), seed=3, rank=0, step=22)
+    torch.testing.assert_close(a.options, b.options)
+    assert torch.equal(a.which, b.which) and a.fills == b.fills == 4 + 22 // 5
+
+
+# -- the CLI ------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def maze_inputs(tmp_path_factory):
+    """A small labelled maze2d-medium dataset, a closure and a tiny diffusion checkpoint."""
+    from doppler_cli.envs.collect import collect
+    from doppler_cli.envs.registry import make
+    from doppler_cli.models.checkpoint import diffusion_payload, save_diffusion
+    from doppler_cli.models.diffusion import DiffusionConfig, OptionDiffusion
+
+    d = tmp_path_factory.mktemp("critic_cli")
+    col = collect("maze2d-medium", steps=3000, seed=0)
+    env = make("maze2d-medium")
+    spec = env.region_spec
+    env.close()
+    arrays = dict(col.arrays)
+    unlabeled = d / "unlabeled.zarr"
+    write_dataset(unlabeled, arrays, col.attrs)
+    arrays["data/labels"] = spec.label(arrays["data/obs"])
+    labeled = d / "maze.zarr"
+    write_dataset(labeled, arrays, {**col.attrs, "propositions": spec.propositions,
+                                    "regions": spec.to_dict()})
+    closure = build_closure(["~p0 U (p1 & (~p2 U p3))", "~p4 U p5"], spec.propositions)
+    (d / "closure.json").write_text(json.dumps(closure.to_json_dict()))
+    other = build_closure(["~a U b"], ["a", "b"])
+    (d / "other.json").write_text(json.dumps(other.to_json_dict()))
+    cfg = DiffusionConfig(obs_dim=4, act_dim=2, horizon=8, n_diffusion_steps=4, dim=8,
+                          dim_mults=(1, 2))
+    torch.manual_seed(0)
+    model = OptionDiffusion(cfg, LimitsNormalizer.fit(transitions(arrays["data/obs"],
+                                                                  arrays["data/action"])))
+    for env_id, name in (("maze2d-medium", "diffusion.pt"), ("pusht", "pusht.pt")):
+        save_diffusion(d / name, diffusion_payload(model, env_id=env_id, env_spec={},
+                                                   training={}, provenance=None))
+    return d
+
+
+def _args(d, out="critic.pt", *extra):
+    return ["train-critic", str(d / "maze.zarr"), "--diffusion", str(d / "diffusion.pt"),
+            "--closure", str(d / "closure.json"), "-o", str(d / out), "--preset", "tiny",
+            "--steps", "12", "--log-every", "4", "--checkpoint-every", "8", "--device", "cpu",
+            "--threads", "1",
+            *extra]
+
+
+def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
+    d = maze_inputs
+    res = run_cli(*_args(d, "a.pt", "--seed", "1", "--preview"))
+    assert res.code == 0, res.err
+    summary = json.loads(res.out.strip().splitlines()[-1])
+    assert summary["steps"] == 12 and summary["targets"] == "bank"
+    assert (d / "a.preview.png").stat().st_size > 1000
+    lines = (d / "a.metrics.jsonl").read_text().splitlines()
+    assert "provenance" in json.loads(lines[0]) and json.loads(lines[-1])["step"] == 12
+    # the same seed gives the same critic; resuming past the end trains on from the state
+    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--steps", "8"))
+    assert res.code == 0, res.err
+    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume"))
+    assert res.code == 0, res.err
+    a, b = load_critic(d / "a.pt"), load_critic(d / "b.pt")
+    for key, value in a.critic.state_dict().items():  # bit for bit
+        assert torch.equal(b.critic.state_dict()[key], value), key
+    # fresh targets run too, and an existing output is refused
+    res = run_cli(*_args(d, "c.pt", "--targets", "fresh", "--steps", "3"))
+    assert res.code == 0, res.err
+    res = run_cli(*_args(d, "c.pt", "--steps", "3"))
+    assert res.code == 2 and "exists" in res.err
+
+
+@pytest.mark.parametrize("case, message", [
+    ("props", "closure propositions"),
+    ("unlabeled", "doppler label"),
+    ("env", "pusht"),
+    ("missing", "no such file"),
+    ("preview", "--preview-formula"),
+])
+def test_cli_bad_input_is_exit_2_in_one_line(maze_inputs, run_cli, case, message):
+    d = maze_inputs
+    args = _args(d, f"bad-{case}.pt")
+    if case == "props":
+        args[args.index("--closure") + 1] = str(d / "other.json")
+    elif case == "unlabeled":
+        args[1] = str(d / "unlabeled.zarr")
+    elif case == "env":
+        args[args.index("--diffusion") + 1] = str(d / "pusht.pt")
+    elif case == "preview":  # refused before any training
+        args += ["--preview", "--preview-formula", "~p0 U ("]
+    else:
+        args[args.index("--closure") + 1] = str(d / "nope.json")
+    res = run_cli(*args)
+    assert res.code == 2, res.err
+    err = res.err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not (d / f"bad-{case}.pt").exists()
+
+
+def test_sigterm_saves_the_state_and_resume_continues(maze_inputs, run_cli):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    d = maze_inputs
+    args = _args(d, "sig.pt", "--steps", "100000", "--checkpoint-every", "100000",
+                 "--log-every", "1")
+    code = "import sys; from doppler_cli.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    metrics = d / "sig.metrics.jsonl"
+    deadline = time.time() + 60
+    while time.time() < deadline and (not metrics.exists()
+                                      or len(metrics.read_text().splitlines()) < 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "SIGTERM at step" in err and out == ""
+    assert (d / "sig.train.pt").exists() and not (d / "sig.pt").exists()
+    step = int(err.split("SIGTERM at step ")[1].split(":")[0])
+    res = run_cli(*_args(d, "sig.pt", "--steps", str(step + 2), "--resume"))
+    assert res.code == 0, res.err
+    assert json.loads(res.out.strip().splitlines()[-1])["steps"] == step + 2
