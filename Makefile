@@ -15,8 +15,13 @@ $(STAMP): setup.cfg pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# The main job: the Maze2d pipeline (collect -> label -> closure -> train-diffusion ->
+# train-critic -> plan -> rollout -> report) on a small default. Override with e.g.
+# make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small".
+DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo
+
 demo: $(STAMP)
-	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/demo.sh
+	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS)
 
 test: $(STAMP) check-gl
 	$(BIN)/ruff check doppler_cli tests bench

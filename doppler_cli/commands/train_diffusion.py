@@ -35,7 +35,7 @@ def _parse_mults(value: str | None) -> tuple[int, ...] | None:
               help="Optimizer steps in total (preset: tiny 200, small 10000, paper 125000).")
 @click.option("--batch-size", type=int, default=None,
               help="Windows per step over all processes (preset: 32 / 256 / 512).")
-@click.option("--lr", type=float, default=None, help="Adam learning rate (preset: 1e-3 / 5e-4 / "
+@click.option("--lr", type=float, default=None, help="Adam learning rate (preset: 1e-3 / 2e-3 / "
               "2e-4).")
 @click.option("--dim", type=int, default=None,
               help="U-Net base width, a multiple of 8 (preset: 8 / 16 / 32).")

@@ -21,7 +21,7 @@ import numpy as np
 
 from .metrics import Group, ResultSet
 
-__all__ = ["satisfaction_bars", "stage_segments", "trajectory_figures"]
+__all__ = ["satisfaction_bars", "stage_segments", "stages_of", "trajectory_figures"]
 
 STAGE_COLORS = ((20, 20, 20), (0, 90, 200), (200, 0, 120), (0, 140, 70), (230, 100, 0))
 PANELS = 6
@@ -41,17 +41,25 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
 
 
+def stages_of(trace: Sequence[Any]) -> np.ndarray:
+    """Stage number of each row: how many times φ has changed up to it."""
+    stage = np.zeros(len(trace), dtype=np.int64)
+    for t in range(1, len(trace)):
+        stage[t] = stage[t - 1] + (trace[t] is not trace[t - 1])
+    return stage
+
+
 def stage_segments(obs: np.ndarray, labels: np.ndarray, perturbed: np.ndarray,
-                   task: Any, propositions: Sequence[str]) -> list[tuple[np.ndarray, tuple]]:
+                   task: Any, propositions: Sequence[str], stage: np.ndarray | None = None
+                   ) -> list[tuple[np.ndarray, tuple]]:
     """The path cut where φ progresses (a new colour per stage) and where a teleport landed
-    (no line across a teleport)."""
+    (no line across a teleport). ``stage`` (from :func:`stages_of`) skips re-progressing."""
     from .videos import formula_trace
 
-    trace = formula_trace(task, labels, propositions)
-    stage = np.zeros(len(obs), dtype=np.int64)
-    for t in range(1, len(obs)):
-        stage[t] = stage[t - 1] + (trace[t] is not trace[t - 1])
-    landed = {int(t) + 1 for t in np.flatnonzero(perturbed)}
+    if stage is None:
+        stage = stages_of(formula_trace(task, labels, propositions))
+    stage = stage[: len(obs)]
+    landed = {int(t) + 1 for t in np.flatnonzero(perturbed[: len(obs)])}
     out = []
     start = 0
     for t in range(1, len(obs) + 1):
@@ -106,7 +114,7 @@ def trajectory_figure(group: Group, path: Path) -> bool:
         plt = _plt()
         cols = min(3, len(picks))
         rows = -(-len(picks) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 5.0 * rows), squeeze=False)
         for ax in axes.flat:
             ax.axis("off")
         for ax, (rs, i) in zip(axes.flat, picks, strict=False):
@@ -124,10 +132,11 @@ def trajectory_figure(group: Group, path: Path) -> bool:
             ax.set_title(f"{rs.meta['task'][i]} #{int(rs.meta['start_index'][i])}\n{task}\n"
                          f"{verdict}, {int(rs.meta['steps'][i])} steps",
                          fontsize=8, color="#1a7f37" if verdict == "satisfied" else "#b42318")
-        fig.suptitle(f"{group.env_id} - {group.label} - {group.condition} (rollout; amber: "
-                     "first goal, green: later goals, red: avoid; the path changes colour at "
-                     "each progress; x: perturbation)", fontsize=9)
-        fig.tight_layout(rect=(0, 0, 1, 0.96))  # room for the suptitle
+        fig.suptitle(f"{group.env_id} - {group.label} - {group.condition} rollouts. Regions by "
+                     "their role at the start (amber: first goal, green: later goals, red: "
+                     "avoid);\nthe path changes colour each time the formula progresses; "
+                     "x: perturbation landing", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 1, 0.96), h_pad=2.5)  # room for titles and suptitle
         fig.savefig(path, dpi=110)
         plt.close(fig)
     finally:

@@ -3,7 +3,8 @@ simulator's camera.
 
 Each frame draws the scene with every region coloured by its role for the formula *at that
 step* (:mod:`.roles`: red = must avoid now, amber = the goal pursued now, green = a later goal,
-blue = achieved), the trajectory so far, the landing sites of perturbations so far (crosses),
+blue = achieved), the trajectory so far (a new colour each time the formula progresses, no line
+across a teleport), the landing sites of perturbations so far (crosses),
 and a title with the task, the formula still to satisfy and the step. The right half is
 ``env.render()`` after restoring the stored sim state of the step (MuJoCo's top camera for
 Maze2d), so the video shows what the simulator did, re-rendered from the results.
@@ -22,7 +23,7 @@ from doppler_cli.ltl import FALSE, Formula, parse, progress, verdict
 
 from .roles import region_roles
 
-__all__ = ["episode_frames", "formula_trace", "header", "segments", "write_episode_video"]
+__all__ = ["episode_frames", "formula_trace", "header", "write_episode_video"]
 
 VIDEO_SIZE = 480
 MAX_FRAMES = 600  # longer episodes are subsampled: a video stays short and quick to write
@@ -37,14 +38,6 @@ def formula_trace(task: Formula, labels: np.ndarray, propositions: Sequence[str]
         phi = progress(phi, frozenset(p for p, v in zip(propositions, row, strict=True) if v))
         out.append(phi)
     return out
-
-
-def segments(obs: np.ndarray, breaks: Sequence[int], color: tuple[int, int, int] = (20, 20, 20)
-             ) -> list[tuple[np.ndarray, tuple[int, int, int]]]:
-    """The trajectory as pieces split at the rows where a teleport landed (a teleport is not
-    a path the robot drove, so it is not drawn as one)."""
-    cuts = [0, *[b for b in breaks if 0 < b < len(obs)], len(obs)]
-    return [(obs[a:b], color) for a, b in zip(cuts, cuts[1:], strict=False) if b > a]
 
 
 def header(lines: Sequence[str], width: int, n_lines: int = 4) -> np.ndarray:
@@ -85,6 +78,9 @@ def episode_frames(env: Env, obs: np.ndarray, sim_state: np.ndarray | None,
         rows.append(n - 1)
     sch = env.schematic()
     landed = [t + 1 for t in np.flatnonzero(perturbed) if t + 1 < n]
+    from .figures import stage_segments, stages_of
+
+    stage = stages_of(trace)  # the path changes colour each time φ progresses
     last_open = [phi0]
     for f in trace:  # the last open formula at each row: a violation shows what was avoided
         last_open.append(f if not f.is_const else last_open[-1])
@@ -98,7 +94,8 @@ def episode_frames(env: Env, obs: np.ndarray, sim_state: np.ndarray | None,
         if title:
             lines.insert(0, title)
         pts = [obs[s] for s in landed if s <= t]
-        scene = draw_schematic(sch, trajectories=segments(obs[: t + 1], landed), roles=roles,
+        scene = draw_schematic(sch, trajectories=stage_segments(
+            obs[: t + 1], labels, perturbed, phi0, props, stage=stage), roles=roles,
                                highlight=true_now, size=size,
                                points=[(np.asarray(pts), (200, 0, 200))] if pts else ())
         frame = np.concatenate([header(lines, scene.shape[1]), scene], axis=0)

@@ -39,7 +39,7 @@ from .diffusion import OptionDiffusion
 
 Guide = Callable[[Tensor, int], Tensor]
 
-DEFAULT_ZETA = 1.0
+DEFAULT_ZETA = 0.5
 DEFAULT_EPS = 1e-3
 DEFAULT_OFF_LAST = 2
 _NORM_FLOOR = 1e-3

@@ -361,11 +361,6 @@ def _finish(ep: _Live, act_dim: int, episode_limit: int) -> EpisodeResult:
     )
 
 
-def chunks(items: Sequence[Any], size: int) -> list[Sequence[Any]]:
-    """Consecutive chunks of ``size`` (the last may be shorter)."""
-    return [items[i:i + size] for i in range(0, len(items), size)]
-
-
 def run_episodes(
     specs: Iterable[EpisodeSpec],
     *,

@@ -43,7 +43,7 @@ from .planner import EpisodeResult
 __all__ = ["PLAN_SCHEMA", "PlanRecord", "parse_record", "plan_record", "split_of"]
 
 PLAN_SCHEMA = "doppler.plan/1"
-DECIMALS = 6  # 1e-6 env units: far below any region edge, and a third of the file size
+DECIMALS = 6  # 1e-6 env units: far below any region edge; full repr would double the size
 REQUIRED = ("task", "formula", "env", "start", "seed", "method", "models", "start_index")
 
 

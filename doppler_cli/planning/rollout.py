@@ -26,7 +26,7 @@ from .planner import EpisodeResult, EpisodeSpec, PlannerConfig, run_episodes
 from .records import PlanRecord
 
 __all__ = ["RolloutInterrupted", "RolloutSetup", "StopSignals", "check_consistent",
-           "planner_config", "run_rollout", "setup_from_record"]
+           "fingerprint", "planner_config", "run_rollout", "setup_from_record"]
 
 # Record fields every record of one rollout must share: one rollout = one method, one set of
 # models, one planner configuration (the report groups results by these).

@@ -34,15 +34,15 @@ def tiny(tmp_path_factory):
     tasks = d / "tasks-train.txt"
     tasks.write_text("~p2 U (p5 & (~p3 U p0))\n# a comment\n~p2 U p3\n", encoding="utf-8")
     try:
-        assert _cli("collect", "--env", ENV, "--steps", 3000, "--seed", 0, "-o",
+        assert _cli("collect", "--env", ENV, "--steps", 2000, "--seed", 0, "-o",
                     d / "data.zarr") == 0
         assert _cli("label", d / "data.zarr") == 0
         assert _cli("closure", tasks, "--env", ENV, "-o", d / "closure.json") == 0
         assert _cli("train-diffusion", d / "data.zarr", "-o", d / "run" / "diffusion.pt",
-                    "--preset", "tiny", "--steps", 40, "--threads", 1) == 0
+                    "--preset", "tiny", "--steps", 20, "--threads", 1) == 0
         assert _cli("train-critic", d / "data.zarr", "--diffusion", d / "run" / "diffusion.pt",
                     "--closure", d / "closure.json", "-o", d / "run" / "critic.pt", "--preset",
-                    "tiny", "--steps", 30, "--threads", 1, "--eval-pairs", 0) == 0
+                    "tiny", "--steps", 10, "--threads", 1, "--eval-pairs", 0) == 0
     finally:
         torch.set_num_threads(old)
     return {"dir": d, "run": d / "run", "tasks": tasks}
@@ -107,9 +107,7 @@ def test_plan_piped_into_rollout_equals_plan_to_a_file_then_rollout(plans, tiny,
     assert plan.wait() == 0 and roll.returncode == 0, roll.stderr
     # the file
     assert _cli("rollout", plans, "--perturb", "-o", tmp_path / "b.zarr") == 0
-    diff = subprocess.run(DOPPLER + ["diff", str(tmp_path / "a.zarr"), str(tmp_path / "b.zarr")],
-                          capture_output=True, text=True, env=_env())
-    assert diff.returncode == 0, diff.stdout + diff.stderr
+    assert _cli("diff", tmp_path / "a.zarr", tmp_path / "b.zarr") == 0  # equal content
     lines = [json.loads(x) for x in roll.stdout.splitlines()]
     assert len(lines) == 4 and {x["verdict"] for x in lines} <= {"satisfied", "violated"}
     assert all(x["perturbations"] <= 1 for x in lines)
@@ -216,37 +214,50 @@ def test_a_plan_record_from_another_model_is_refused(plans, tmp_path, run_cli):
     assert not (tmp_path / "m.zarr").exists()
 
 
-def test_an_empty_plan_stream_is_refused(tmp_path):
+def test_an_empty_plan_stream_is_refused(tmp_path, monkeypatch, run_cli):
+    import io
+
     for text in ("", '{"provenance": {"schema": "x"}}\n'):
-        r = subprocess.run(DOPPLER + ["rollout", "-o", str(tmp_path / "r.zarr")], input=text,
-                           capture_output=True, text=True, env=_env())
-        assert r.returncode == 2 and "empty plan stream" in r.stderr
-        assert r.stderr.count("\n") == 1 and not (tmp_path / "r.zarr").exists()
-    r = subprocess.run(DOPPLER + ["rollout", "-o", str(tmp_path / "r.zarr")], input="{not json\n",
-                       capture_output=True, text=True, env=_env())
-    assert r.returncode == 2 and "<stdin>:1: invalid JSON" in r.stderr
+        monkeypatch.setattr("sys.stdin", io.StringIO(text))
+        r = run_cli("rollout", "-o", tmp_path / "r.zarr")
+        assert r.code == 2 and "empty plan stream" in r.err
+        assert r.err.count("\n") == 1 and not (tmp_path / "r.zarr").exists()
+    monkeypatch.setattr("sys.stdin", io.StringIO("{not json\n"))
+    r = run_cli("rollout", "-o", tmp_path / "r.zarr")
+    assert r.code == 2 and "<stdin>:1: invalid JSON" in r.err
 
 
-def test_a_broken_pipe_ends_plan_quietly(tiny):
-    plan = subprocess.Popen(DOPPLER + [str(a) for a in _plan_args(tiny)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
-    head = plan.stdout.read(100)  # like `| head -c 100`
-    plan.stdout.close()
-    err = plan.stderr.read().decode()
-    code = plan.wait()
-    assert head.startswith(b'{"provenance"')
-    assert code == 0 and "Traceback" not in err and "Error" not in err
+class _ClosedPipe:
+    """stdout on an OS pipe whose reader has gone away (`| head` after it read enough)."""
+
+    def __enter__(self):
+        r, w = os.pipe()
+        os.close(r)
+        self.old = sys.stdout
+        sys.stdout = os.fdopen(w, "w")
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            sys.stdout.close()
+        except OSError:
+            pass
+        sys.stdout = self.old
 
 
-def test_rollout_with_its_stdout_closed_still_writes_the_results(plans, tmp_path):
-    roll = subprocess.Popen(DOPPLER + ["rollout", str(plans), "-o", str(tmp_path / "r.zarr")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
-    first = roll.stdout.readline()  # like `| head -1`
-    roll.stdout.close()
-    err = roll.stderr.read().decode()
-    assert roll.wait() == 0, err
-    assert json.loads(first)["task"] == "tasks-train:1"
-    assert "Traceback" not in err and (tmp_path / "r.zarr").exists()
+def test_a_broken_pipe_ends_plan_quietly(tiny, capfd):
+    with _ClosedPipe():
+        code = main([str(a) for a in _plan_args(tiny)])
+    err = capfd.readouterr().err
+    assert code == 0 and "Traceback" not in err and "error" not in err
+
+
+def test_rollout_with_its_stdout_closed_still_writes_the_results(plans, tmp_path, capfd):
+    with _ClosedPipe():
+        code = main(["rollout", str(plans), "-o", str(tmp_path / "r.zarr")])
+    err = capfd.readouterr().err
+    assert code == 0 and "Traceback" not in err and "stdout was closed" in err
+    assert (tmp_path / "r.zarr").exists()
 
 
 def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
@@ -261,24 +272,28 @@ def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
     assert lines[1]["task"] == "stdin:1" and lines[1]["split"] == "all"
 
 
-def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path):
+def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path, monkeypatch,
+                                                         capsys):
     import signal
-    import time
 
+    from doppler_cli.planning.results import ChunkStore
+
+    save = ChunkStore.save
+
+    def save_then_signal(self, index, results):
+        save(self, index, results)
+        if index == 0:
+            os.kill(os.getpid(), signal.SIGTERM)  # what a cluster's pre-emption sends
+
+    monkeypatch.setattr(ChunkStore, "save", save_then_signal)
     out = tmp_path / "r.zarr"
-    args = DOPPLER + ["rollout", str(plans), "-o", str(out), "--batch", "1"]
-    roll = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
-    partial = tmp_path / ".r.zarr.partial"
-    deadline = time.time() + 60
-    while not list(partial.glob("chunk-*.json")) and time.time() < deadline:
-        time.sleep(0.05)
-    roll.send_signal(signal.SIGTERM)
-    err = roll.stderr.read().decode()
-    code = roll.wait()
-    if code == 0:  # it finished the last chunk before the signal arrived: nothing to resume
-        pytest.skip("the rollout finished before SIGTERM")
-    assert code == 128 + signal.SIGTERM and "--resume" in err and "Traceback" not in err
-    assert not out.exists() and list(partial.glob("chunk-*.json"))
-    done = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=_env())
-    assert done.returncode == 0 and "resuming" in done.stderr
-    assert out.exists() and not partial.exists()
+    args = ["rollout", str(plans), "-o", str(out), "--batch", "2"]
+    assert main(args) == 128 + signal.SIGTERM
+    err = capsys.readouterr().err
+    assert "SIGTERM" in err and "--resume" in err and err.count("\n") <= 3
+    assert not out.exists() and (tmp_path / ".r.zarr.partial" / "chunk-00000.json").exists()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+    monkeypatch.setattr(ChunkStore, "save", save)
+    assert main([*args, "--resume"]) == 0
+    assert "resuming, 1 chunk(s)" in capsys.readouterr().err
+    assert out.exists() and not (tmp_path / ".r.zarr.partial").exists()
