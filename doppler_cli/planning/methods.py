@@ -24,6 +24,7 @@ per-call overhead, not arithmetic, dominates CPU sampling (DESIGN §6 CPU budget
 from __future__ import annotations
 
 import os
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -184,7 +185,7 @@ class Decision:
     candidates: np.ndarray | None = None
 
 
-class Method:
+class Method(ABC):
     """A planning method. Subclasses set the class attributes and implement :meth:`decide`."""
 
     name: ClassVar[str]
@@ -202,9 +203,10 @@ class Method:
         """The method's settings as recorded in plan records and results."""
         return {"m": int(m), "zeta": float(zeta)}
 
+    @abstractmethod
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
                settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
-        raise NotImplementedError
+        """Plans (N, H, D) for N states with their formulas, and their scores."""
 
 
 @dataclass
