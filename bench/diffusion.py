@@ -19,6 +19,9 @@
    M position paths (mean over steps) and the number of distinct maze cells the M paths visit.
 
 Weights do not change timings, so 1-3 use freshly initialized models; 4 needs a trained one.
+Timings report wall time and process CPU time: on a machine shared with other jobs the wall
+time also counts waiting for a core (and 2 threads then fight the other jobs for both cores),
+while the CPU time of a one-thread call is its own cost.
 
     .venv/bin/python bench/diffusion.py --quick
     .venv/bin/python bench/diffusion.py --checkpoint RUN/diffusion.pt --dataset DATA.zarr
@@ -73,24 +76,31 @@ def train_throughput(preset: str, threads: int, steps: int, warmup: int = 2) -> 
     ema = EMA(model, tc.ema_decay)
     for k in range(warmup):
         train_step(model, model, opt, ema, sampler, tc.batch_size, _step_generator(0, 0, k))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(steps):
         train_step(model, model, opt, ema, sampler, tc.batch_size, _step_generator(0, 0, k))
     dt = (time.perf_counter() - t0) / steps
+    cpu = (time.process_time() - c0) / steps
     return {"preset": preset, "threads": threads, "batch": tc.batch_size,
-            "params": model.n_parameters(), "s_per_step": dt,
-            "windows_per_s": tc.batch_size / dt}
+            "params": model.n_parameters(), "s_per_step": dt, "cpu_s_per_step": cpu,
+            "windows_per_s": tc.batch_size / dt, "windows_per_cpu_s": tc.batch_size / cpu}
 
 
-def _timed(fn: Any, repeat: int, warmup: int = 3) -> tuple[float, float]:
+def _timed(fn: Any, repeat: int, warmup: int = 3) -> dict[str, float]:
+    """Wall median / p90 / min and CPU-time median of ``fn``, in ms. On one thread the CPU
+    time is the call's own cost even when other jobs share the machine (wall time then also
+    counts the time the process waited for a core)."""
     for _ in range(warmup):
         fn()
-    ts = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return 1000 * float(np.median(ts)), 1000 * float(np.percentile(ts, 90))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return {"median_ms": 1000 * float(np.median(wall)),
+            "p90_ms": 1000 * float(np.percentile(wall, 90)),
+            "min_ms": 1000 * float(np.min(wall)), "cpu_ms": 1000 * float(np.median(cpu))}
 
 
 def latency(preset: str, m: int, method: str, repeat: int, onednn_default: bool = False
@@ -109,12 +119,12 @@ def latency(preset: str, m: int, method: str, repeat: int, onednn_default: bool 
     if onednn_default:
         S._prefer_native_conv = lambda *a: False  # what torch would do by itself
     try:
-        med, p90 = _timed(fn, repeat)
+        times = _timed(fn, repeat)
     finally:
         S._prefer_native_conv = saved
     return {"preset": preset, "M": m, "method": method,
             "convs": "oneDNN (torch default)" if onednn_default else "sampler's choice",
-            "median_ms": med, "p90_ms": p90}
+            **times}
 
 
 def batched(preset: str, method: str, starts: int = 256, m: int = 4, threads: int = 2,
@@ -128,9 +138,10 @@ def batched(preset: str, method: str, starts: int = 256, m: int = 4, threads: in
     else:
         def fn() -> Any:
             return S.sample_diverse(model, start, m)
-    med, _ = _timed(fn, repeat, warmup=1)
+    times = _timed(fn, repeat, warmup=1)
     return {"preset": preset, "method": method, "starts": starts, "M": m, "threads": threads,
-            "options_per_s": starts * m / (med / 1000)}
+            "options_per_s": starts * m / (times["median_ms"] / 1000),
+            "options_per_cpu_s": starts * m / (times["cpu_ms"] / 1000)}
 
 
 # -- option quality ---------------------------------------------------------------------------
@@ -268,17 +279,22 @@ def main() -> None:
     if "train" in report:
         print(_table(report["train"], [("preset", "preset", ""), ("threads", "threads", ""),
                                        ("batch", "batch", ""), ("params", "params", ",d"),
-                                       ("s/step", "s_per_step", ".3f"),
-                                       ("windows/s", "windows_per_s", ",.0f")]))
+                                       ("s/step (wall)", "s_per_step", ".3f"),
+                                       ("windows/s (wall)", "windows_per_s", ",.0f"),
+                                       ("CPU s/step", "cpu_s_per_step", ".3f"),
+                                       ("windows per CPU s", "windows_per_cpu_s", ",.0f")]))
         print()
         print(_table(report["latency"], [("preset", "preset", ""), ("M", "M", ""),
                                          ("sampling", "method", ""), ("convs", "convs", ""),
-                                         ("median ms", "median_ms", ".1f"),
-                                         ("p90 ms", "p90_ms", ".1f")]))
+                                         ("CPU ms (median)", "cpu_ms", ".1f"),
+                                         ("wall ms median", "median_ms", ".1f"),
+                                         ("wall min", "min_ms", ".1f"),
+                                         ("wall p90", "p90_ms", ".1f")]))
         print()
         print(_table(report["batched"], [("preset", "preset", ""), ("sampling", "method", ""),
                                          ("starts x M", "starts", ""), ("threads", "threads", ""),
-                                         ("options/s", "options_per_s", ",.0f")]))
+                                         ("options/s (wall)", "options_per_s", ",.0f"),
+                                         ("options per CPU s", "options_per_cpu_s", ",.0f")]))
         print()
     if "quality" in report:
         print(_table(report["quality"], [

@@ -39,6 +39,9 @@ from .diffusion import OptionDiffusion
 
 Guide = Callable[[Tensor, int], Tensor]
 
+# The reference deploys zeta = 1 with its own feature scaling; with these features zeta = 1
+# cost 3 points of wall-free Maze2d options and 0.5 keeps >= 98% with +68% pairwise spread
+# (BENCHMARKS.md, Diffusion).
 DEFAULT_ZETA = 0.5
 DEFAULT_EPS = 1e-3
 DEFAULT_OFF_LAST = 2
