@@ -53,6 +53,7 @@ import os
 import signal
 import sys
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -436,7 +437,7 @@ class _Run:
         return torch.cat(out, dim=0)
 
 
-class TargetSource:
+class TargetSource(ABC):
     """Draws a batch of training windows with M target proposals at each end state."""
 
     mode = "base"
@@ -444,12 +445,12 @@ class TargetSource:
     def setup(self, run: _Run, seed: int, rank: int, step: int) -> None:
         self.run = run
 
+    @abstractmethod
     def batch(self, batch_size: int, gen: torch.Generator, step: int
               ) -> tuple[Tensor, Tensor]:
         """``(window numbers (B,), proposal features (B, M, O))``."""
-        raise NotImplementedError
 
-    def maintain(self, step: int) -> None:
+    def maintain(self, step: int) -> None:  # noqa: B027 - optional hook
         """Called before each step (the bank refreshes here)."""
 
     seconds = 0.0  # time spent sampling proposals (bank fills, or fresh sampling per batch)
@@ -515,7 +516,7 @@ class BankTargets(TargetSource):
         self.samples += self.chunk_size * self.run.m
         self.seconds += time.perf_counter() - t0
 
-    def maintain(self, step: int) -> None:
+    def maintain(self, step: int) -> None:  # noqa: B027 - optional hook
         due = self._fills_due(step)
         while self.fills < due:
             self._fill(self.fills)
