@@ -56,7 +56,7 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     # The temporary name keeps the suffix: OpenCV picks the container from the extension.
-    # ('.NAME.tmp-XXXX.mp4' also matches the repository's '*.tmp-*' ignore rule.)
+    # ('.NAME.tmp-<random>.mp4' also matches the repository's '*.tmp-*' ignore rule.)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix or ".mp4",
                                     dir=path.parent)
     os.close(fd)
