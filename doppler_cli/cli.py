@@ -67,8 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     except BrokenPipeError:
         # `doppler plan ... | head` closes stdout early: not an error of ours.
-        sys.stderr.close()
-        return 0
+        return _broken_pipe()
+    except SystemExit:
+        # click catches EPIPE itself, wraps stdout in a flush-pacifying wrapper and exits 1;
+        # a reader that stopped early (`| head`) is not a failure of the stage.
+        if type(sys.stdout).__name__ == "_PacifyFlushWrapper":
+            return _broken_pipe()
+        raise
     except KeyboardInterrupt:
         err_console().print("doppler: interrupted", style="red", highlight=False)
         return 130
@@ -78,6 +83,20 @@ def main(argv: list[str] | None = None) -> int:
         _error(f"internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback)")
         return 1
     return rv if isinstance(rv, int) else 0
+
+
+def _broken_pipe() -> int:
+    # Point stdout at /dev/null so the interpreter's final flush cannot raise again.
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.__stdout__.fileno())
+    except (OSError, AttributeError, ValueError):
+        pass
+    finally:
+        os.close(devnull)
+    return 0
 
 
 def _error(message: str) -> None:

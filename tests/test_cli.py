@@ -60,3 +60,17 @@ def test_shard_option_parsing_and_slurm_defaults():
     assert shard_from_environment({}) is None
     env = {"SLURM_ARRAY_TASK_ID": "5", "SLURM_ARRAY_TASK_COUNT": "8", "SLURM_ARRAY_TASK_MIN": "1"}
     assert shard_from_environment(env) == (4, 8)
+
+
+def test_a_reader_that_stops_early_is_not_an_error():
+    # `doppler ltl-sample ... | head -0`: the pipe is closed before the stage writes. click
+    # itself would turn the EPIPE into a silent exit 1.
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from doppler_cli.cli import main; sys.exit(main())",
+         "ltl-sample", "--n", "5", "--seed", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err.decode()
+    assert b"error" not in err.lower() and b"Traceback" not in err
