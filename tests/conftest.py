@@ -1,4 +1,5 @@
-"""Shared fixtures: run the CLI in-process and capture stdout/stderr separately."""
+"""Shared fixtures: one torch thread for every test, and the CLI run in-process with stdout
+and stderr captured separately."""
 
 from __future__ import annotations
 
@@ -7,6 +8,18 @@ from dataclasses import dataclass
 import pytest
 
 from doppler_cli.cli import main
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: fast and deterministic on the shared 2-core machines (two threads
+    were up to 100x slower for these small models)."""
+    import torch  # here, not at the top: the LTL tests never need it
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
 
 
 @dataclass

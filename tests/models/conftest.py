@@ -10,14 +10,6 @@ import torch
 from doppler_cli.envs.collect import collect
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="session")
 def maze_arrays():
     """(arrays, attrs) of 3,000 Maze2d-medium steps."""

@@ -4,17 +4,8 @@ proposers of planning_stubs.py."""
 from __future__ import annotations
 
 import pytest
-import torch
 
 from doppler_cli.planning.methods import Models
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 @pytest.fixture
