@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
 
-.PHONY: venv demo test lint bench clean system-deps check-gl
+.PHONY: venv demo smoke test test-stages lint bench clean system-deps check-gl
 
 venv: $(STAMP)
 
@@ -22,6 +22,17 @@ DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo
 
 demo: $(STAMP)
 	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS)
+
+# Every domain's pipeline (maze2d, pusht, quadruped) at the tiny preset, side by side, with one
+# report over all of them in runs/smoke/report/ (a few minutes on 2 cores).
+SMOKE_ARGS ?= --out runs/smoke --parallel
+
+smoke: $(STAMP)
+	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/smoke.sh $(SMOKE_ARGS)
+
+# Only the stage tests (pipelines, cluster scripts, resilience): part of `make test` too.
+test-stages: $(STAMP)
+	$(BIN)/python -m pytest tests/stages
 
 test: $(STAMP) check-gl
 	$(BIN)/ruff check doppler_cli tests bench

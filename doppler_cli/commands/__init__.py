@@ -12,6 +12,7 @@ from doppler_cli.commands.report import report_command
 from doppler_cli.commands.rollout import rollout_command
 from doppler_cli.commands.train_critic import train_critic_command
 from doppler_cli.commands.train_diffusion import train_diffusion_command
+from doppler_cli.commands.train_regressor import train_regressor_command
 
 # Pipeline order: data, tasks, learning, then tools.
 COMMANDS = [
@@ -21,6 +22,7 @@ COMMANDS = [
     closure_command,
     train_diffusion_command,
     train_critic_command,
+    train_regressor_command,
     plan_command,
     rollout_command,
     report_command,

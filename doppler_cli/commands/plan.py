@@ -60,12 +60,18 @@ def _stem(path: str) -> str:
               help="Env id (maze2d-medium, maze2d-large, ...); the models must be for it.")
 @click.option("--models", "models_dir", required=True,
               type=click.Path(file_okay=False, dir_okay=True),
-              help="Run folder holding diffusion.pt and critic.pt (train-diffusion and "
-                   "train-critic outputs).")
+              help="Run folder holding the models the method needs: diffusion.pt and "
+                   "critic.pt (doppler, doppler-iid, q-guidance), plan.pt (diffuser, "
+                   "ltldog-s; the long-horizon train-diffusion output), plan.pt and "
+                   "regressor.pt (ltldog-r), policy.pt (diffusion-policy).")
 @click.option("--method", type=click.Choice(method_names()), default="doppler",
               show_default=True,
-              help="Planning method: doppler (diversity-guided options, argmax Q) or "
-                   "doppler-iid (i.i.d. options, the 'w.o. diversity' ablation).")
+              help="Planning method: doppler (diversity-guided options, argmax Q), "
+                   "doppler-iid (i.i.d. options, the 'w.o. diversity' ablation), q-guidance "
+                   "(options guided by grad Q), diffuser (one unguided long-horizon plan, "
+                   "open loop), ltldog-s (long plan guided by a smooth LTL score), ltldog-r "
+                   "(long plan guided by a satisfaction regressor), diffusion-policy "
+                   "(imitation action chunks, no LTL).")
 @click.option("--mode", type=click.Choice(["planning"]), default="planning", show_default=True,
               help="planning: chain options on the model's own predicted end states, no "
                    "simulator (the paper's 'planning' column). `doppler rollout` runs the "

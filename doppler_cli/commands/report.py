@@ -27,7 +27,10 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
     methods, envs, seeds and conditions) in the paper's Table I layout: env x method rows,
     planning and rollout satisfaction on the train and test tasks as mean ± std over seeds,
     failure rate and steps of successful episodes (Table IV), and satisfaction at the env's
-    D4RL episode limit. Shards and seeds of one configuration are pooled, so a report over
+    D4RL episode limit. With PushT results also Table II (method x LTL set: satisfaction and
+    score, the mean of each episode's max clip(coverage/0.95, 0, 1)); with quadruped-lab /
+    -office results Table III (env x method: nominal "LTL" and --perturb "Perturbation"
+    satisfaction). Shards and seeds of one configuration are pooled, so a report over
     shards equals the report over the merged results.
 
     Writes OUTPUT/report.md, OUTPUT/summary.json and PNG figures (trajectories over the scene,
@@ -63,6 +66,8 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
             s = g.summary(split)
             row[split] = {"planning": s["plan_sat"]["mean"], "rollout": s["roll_sat"]["mean"],
                           "seeds": s["roll_sat"]["seeds"]}
+            if s["roll_score"]["mean"] is not None:  # PushT (Table II)
+                row[split]["score"] = s["roll_score"]["mean"]
         rows.append(row)
     click.echo(dumps_record({"output": str(out), "report": str(out / "report.md"),
                              "summary": str(out / "summary.json"), "groups": rows}))

@@ -7,20 +7,15 @@ import sys
 
 import click
 
-from doppler_cli.commands._options import force_option, seed_option, state
-from doppler_cli.errors import InputError
-
-
-def _parse_hidden(value: str | None) -> tuple[int, ...] | None:
-    if value is None:
-        return None
-    try:
-        sizes = tuple(int(v) for v in value.replace(" ", "").split(",") if v)
-    except ValueError:
-        raise InputError(f"--hidden: expected integers like 256,256, got '{value}'") from None
-    if not sizes or any(s < 1 for s in sizes):
-        raise InputError(f"--hidden: expected positive integers like 256,256, got '{value}'")
-    return sizes
+from doppler_cli.commands._options import state
+from doppler_cli.commands._training import (
+    check_threads,
+    checkpoint_options,
+    device_options,
+    parse_sizes,
+    preset_option,
+    schedule_options,
+)
 
 
 @click.command("train-critic")
@@ -34,20 +29,16 @@ def _parse_hidden(value: str | None) -> tuple[int, ...] | None:
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Critic checkpoint to write (e.g. RUN/critic.pt); state, metrics and "
                    "preview go beside it.")
-@click.option("--preset", type=click.Choice(["tiny", "small", "paper"]), default="small",
-              show_default=True,
-              help="Size preset: tiny (tests, seconds), small (2-core CPU, ~15 min, bank "
-                   "targets), paper (reference scale, fresh targets, GPU).")
+@preset_option("Size preset: tiny (tests, seconds), small (2-core CPU, ~15 min, bank "
+               "targets), paper (reference scale, fresh targets, GPU).")
 @click.option("--targets", type=click.Choice(["bank", "fresh"]), default=None,
               help="Target proposals: 'fresh' samples M options at every s_k of every batch "
                    "(the reference); 'bank' samples M options per state of a refreshed bank "
                    "(preset: tiny/small bank, paper fresh).")
-@click.option("--steps", type=int, default=None,
-              help="Optimizer steps in total (preset: tiny 200, small 6000, paper 100000).")
-@click.option("--batch-size", type=int, default=None,
-              help="Transitions per step over all processes (preset: 32 / 256 / 512).")
-@click.option("--lr", type=float, default=None, help="Adam learning rate (preset: 1e-3 / 3e-4 "
-              "/ 3e-4).")
+@schedule_options(
+    steps="Optimizer steps in total (preset: tiny 200, small 6000, paper 100000).",
+    batch_size="Transitions per step over all processes (preset: 32 / 256 / 512).",
+    lr="Adam learning rate (preset: 1e-3 / 3e-4 / 3e-4).")
 @click.option("--n-targets", "n_targets", type=int, default=None,
               help="M, target options proposed at each s_k (preset: 4 / 16 / 16).")
 @click.option("--gamma", type=float, default=None, help="Discount per step (default 0.997).")
@@ -86,25 +77,21 @@ def _parse_hidden(value: str | None) -> tuple[int, ...] | None:
 @click.option("--eval-pairs", type=int, default=None,
               help="Held-out (window, formula) pairs with a decided outcome to evaluate on; 0 "
                    "turns the evaluation off (preset: 256 / 2048 / 2048).")
-@click.option("--checkpoint-every", type=int, default=None,
-              help="Save the training state every N steps (preset: 100 / 1000 / 5000).")
-@click.option("--log-every", type=int, default=None,
-              help="Write a metrics record every N steps (default 10 / 100 / 100).")
-@click.option("--resume", is_flag=True,
-              help="Continue from the training state beside the output (starts fresh when "
-                   "there is none); --steps may be raised to train longer.")
+@click.option("--task-reward-weight", type=float, default=None,
+              help="w of the option reward r_LTL + w (R(s_k) - R(s_0)) on envs whose task is "
+                   "the formula AND a manipulation goal (pusht: R = clip(coverage/0.95, 0, 1); "
+                   "the formula true then stays open until R = 1). Default: the env's (pusht "
+                   "0.5, others 0; >0 is refused on envs without a task reward).")
+@checkpoint_options(
+    checkpoint_every="Save the training state every N steps (preset: 100 / 1000 / 5000).",
+    log_every="Write a metrics record every N steps (default 10 / 100 / 100).")
 @click.option("--preview", is_flag=True,
               help="Also write <stem>.preview.png: max Q over the scene for a formula and its "
                    "progressions.")
 @click.option("--preview-formula", type=str, default=None,
               help="The formula of the preview (default: the deepest training task).")
-@click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]), default="auto",
-              show_default=True, help="Where to train (auto: cuda when available).")
-@click.option("--threads", type=int, default=None,
-              help="CPU threads per process (default: torch's; 1 each under torchrun on CPU). "
-                   "The critic's ops are small: 1 is often the fastest.")
-@force_option
-@seed_option
+@device_options(threads="CPU threads per process (default: torch's; 1 each under torchrun on "
+                        "CPU). The critic's ops are small: 1 is often the fastest.")
 def train_critic_command(
     dataset: str, diffusion_path: str, closure_path: str, output: str, preset: str,
     targets: str | None, steps: int | None, batch_size: int | None, lr: float | None,
@@ -114,7 +101,8 @@ def train_critic_command(
     shared_encoder: bool | None,
     bank_states: int | None, bank_chunks: int | None, bank_refresh: int | None,
     sample_batch: int | None, holdout: float | None, eval_pairs: int | None,
-    checkpoint_every: int | None, log_every: int | None, resume: bool, preview: bool,
+    task_reward_weight: float | None, checkpoint_every: int | None, log_every: int | None,
+    resume: bool, preview: bool,
     preview_formula: str | None, device: str, threads: int | None, force: bool,
     seed: int | None,
 ) -> None:
@@ -130,10 +118,10 @@ def train_critic_command(
     --nproc_per_node N` the processes train one critic with DDP; rank 0 writes.
     """
     from doppler_cli.artifacts import check_not_input
+    from doppler_cli.learn.run import print_summary
     from doppler_cli.learn.train_critic import (
         load_closure,
         load_critic_data,
-        print_summary,
         resolve_config,
         train,
     )
@@ -142,15 +130,16 @@ def train_critic_command(
     config = resolve_config(preset, {
         "targets": targets, "steps": steps, "batch_size": batch_size, "lr": lr,
         "n_targets": n_targets, "gamma": gamma, "tau": tau, "target_every": target_every,
-        "noise_std": noise_std, "noise_clip": noise_clip, "hidden": _parse_hidden(hidden),
+        "noise_std": noise_std, "noise_clip": noise_clip,
+        "hidden": parse_sizes(hidden, "--hidden", "256,256"),
         "gnn_hidden": gnn_hidden, "gnn_layers": gnn_layers, "option_actions": option_actions,
         "shared_encoder": shared_encoder,
         "bank_states": bank_states, "bank_chunks": bank_chunks, "bank_refresh": bank_refresh,
         "sample_batch": sample_batch, "holdout": holdout, "eval_pairs": eval_pairs,
-        "checkpoint_every": checkpoint_every, "log_every": log_every,
+        "task_reward_weight": task_reward_weight, "checkpoint_every": checkpoint_every,
+        "log_every": log_every,
     })
-    if threads is not None and threads < 1:
-        raise InputError(f"--threads must be >= 1, got {threads}")
+    check_threads(threads)
     check_not_input(output, [dataset, diffusion_path, closure_path])
     closure, closure_hash = load_closure(closure_path)
     data = load_critic_data(dataset)

@@ -79,6 +79,23 @@ _SHIFT = 4  # sub-pixel bits for OpenCV drawing
 _MARGIN = 2.0  # clearance kept between agent and block (and block and walls) when placing
 
 
+# Weight of the push's progress in the option critic's reward (learn.transitions): PushT's task
+# is the LTL formula AND the push, so an option earns r_LTL + w (R(s_k) - R(s_0)) with R the
+# reward below. 0.5 keeps the LTL's +-1 dominant (a whole push, R 0 -> 1, is worth half a
+# satisfied formula) while still ranking options of equal LTL value by their push.
+TASK_REWARD_WEIGHT = 0.5
+
+
+def task_reward(obs: np.ndarray) -> np.ndarray:
+    """DP's reward clip(coverage / 0.95, 0, 1) of observations (..., 5) (agent xy, block xy,
+    block angle), vectorized: float64 of the leading shape."""
+    o = np.asarray(obs, dtype=np.float64)
+    if o.shape[-1] != 5:
+        raise ValueError(f"PushT observations have 5 values, got shape {o.shape}")
+    cov = geom.coverage_batch(o.reshape(-1, 5)[:, 2:5], GOAL_POSE)
+    return np.clip(cov / SUCCESS_THRESHOLD, 0.0, 1.0).reshape(o.shape[:-1])
+
+
 def pusht_regions() -> RegionSpec:
     """The paper's four PushT regions, for the agent's position (obs dims 0, 1)."""
     return circles(REGION_NAMES, REGION_CENTERS, REGION_RADII)
@@ -94,6 +111,8 @@ class PushTEnv(Env):
     action_high = np.full(2, WS)
     max_episode_steps = MAX_EPISODE_STEPS
     region_spec = pusht_regions()
+    # A teleport (the kidnapped-robot perturbation) carries the block: obs dims block x, y.
+    teleport_dims = (2, 3)
 
     def __init__(self, *, render_size: int = 512, friction: float = 0.0,
                  seed: int | None = None) -> None:
@@ -272,6 +291,12 @@ class PushTEnv(Env):
     def block_pose(self) -> np.ndarray:
         """The block's pose (x, y, angle) in DP's convention (angle not wrapped)."""
         return self._state[[4, 5, 6]].copy()
+
+    def task_reward(self, obs: np.ndarray) -> np.ndarray:
+        """The push's reward of observations (..., 5): :func:`task_reward`. Its presence tells
+        the planner that this env's task is the formula AND the push (README, "PushT: LTL and
+        the push"): an episode whose formula became true runs on until this reaches 1."""
+        return task_reward(obs)
 
     def coverage(self) -> float:
         """area(goal T intersected with block T) / area(goal T)."""

@@ -168,3 +168,71 @@ def surface_samples(spacing: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         pts.append(a + t[:, None] * d)
         nrm.append(np.repeat([[d[1] / length, -d[0] / length]], k, axis=0))
     return np.concatenate(pts), np.concatenate(nrm)
+
+
+# -- vectorized coverage (training rewards over every dataset row) -------------------------------
+def _clip_halfplane(poly: np.ndarray, count: np.ndarray, axis: int, sign: float, bound: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman step for N polygons at once: keep the part with
+    ``sign * (x[axis] - bound) >= 0``. ``poly`` (N, V, 2) holds ``count`` (N,) vertices each
+    (the rest is padding); returns (N, V + 1, 2) and the new counts."""
+    n, v, _ = poly.shape
+    j = np.arange(v)
+    valid_j = j[None, :] < count[:, None]
+    prev_idx = np.where(j[None, :] == 0, np.maximum(count[:, None] - 1, 0), j[None, :] - 1)
+    prev = np.take_along_axis(poly, prev_idx[:, :, None], axis=1)
+    d_cur = sign * (poly[:, :, axis] - bound)
+    d_prev = sign * (prev[:, :, axis] - bound)
+    cur_in, prev_in = d_cur >= 0.0, d_prev >= 0.0
+    crossing = valid_j & (cur_in != prev_in)
+    denom = np.where(crossing, d_prev - d_cur, 1.0)
+    t = np.where(crossing, d_prev / denom, 0.0)
+    inter = prev + t[:, :, None] * (poly - prev)
+    # Each input edge (prev -> cur) emits its crossing point, then cur if cur is inside: the
+    # same order as the scalar clip_convex, so the output stays a simple convex polygon.
+    cand = np.stack([inter, poly], axis=2).reshape(n, 2 * v, 2)
+    keep = np.stack([crossing, valid_j & cur_in], axis=2).reshape(n, 2 * v)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :v + 1]
+    out = np.take_along_axis(cand, order[:, :, None], axis=1)
+    return out, keep.sum(axis=1)
+
+
+def _area(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Shoelace area (N,) of padded polygons (absolute value: orientation-free)."""
+    v = poly.shape[1]
+    j = np.arange(v)
+    nxt_idx = np.where(j[None, :] + 1 < count[:, None], j[None, :] + 1, 0)
+    nxt = np.take_along_axis(poly, nxt_idx[:, :, None], axis=1)
+    cross = poly[:, :, 0] * nxt[:, :, 1] - nxt[:, :, 0] * poly[:, :, 1]
+    cross = np.where(j[None, :] < count[:, None], cross, 0.0)
+    area = 0.5 * cross.sum(axis=1)
+    return np.where(count >= 3, np.abs(area), 0.0)
+
+
+def coverage_batch(block_poses: np.ndarray, goal_pose: np.ndarray | tuple) -> np.ndarray:
+    """:func:`coverage` for N block poses (N, 3) at once, float64 (N,), vectorized in numpy.
+
+    The block's pieces are expressed in the goal's frame, where the goal's two pieces are
+    axis-aligned boxes, so each of the four piece-piece intersections is a clip of a convex
+    quad by four axis-aligned half-planes (equal to the scalar version to rounding)."""
+    p = np.asarray(block_poses, dtype=np.float64).reshape(-1, 3)
+    gx, gy, ga = float(goal_pose[0]), float(goal_pose[1]), float(goal_pose[2])
+    # Block pose relative to the goal frame: position R(-ga)(xy - g), angle a - ga.
+    c, s = math.cos(ga), math.sin(ga)
+    dx, dy = p[:, 0] - gx, p[:, 1] - gy
+    rx, ry = c * dx + s * dy, -s * dx + c * dy
+    ra = p[:, 2] - ga
+    cr, sr = np.cos(ra)[:, None], np.sin(ra)[:, None]
+    total = np.zeros(len(p))
+    for piece in (BAR, STEM):
+        q = np.asarray(piece, dtype=np.float64)
+        wx = cr * q[None, :, 0] - sr * q[None, :, 1] + rx[:, None]
+        wy = sr * q[None, :, 0] + cr * q[None, :, 1] + ry[:, None]
+        quad = np.stack([wx, wy], axis=2)  # (N, 4, 2) in the goal frame
+        for x0, x1, y0, y1 in BOXES:
+            poly, count = quad, np.full(len(p), 4)
+            for axis, sign, bound in ((0, 1.0, x0), (0, -1.0, x1), (1, 1.0, y0),
+                                      (1, -1.0, y1)):
+                poly, count = _clip_halfplane(poly, count, axis, sign, bound)
+            total += _area(poly, count)
+    return np.clip(total / AREA, 0.0, 1.0)

@@ -13,7 +13,11 @@ Per split and seed, for planning (``plan``) and rollout (``roll``):
   step limit is not a failure, though it is not a success either);
 * ``steps`` -- mean steps of the satisfied episodes (the paper's "successful steps");
 * ``sat_limit`` -- satisfaction at the env's D4RL episode limit (600 / 800 steps for Maze2d);
-* ``replans``, ``perturbations`` -- means per episode (rollout only).
+* ``replans``, ``perturbations`` -- means per episode (rollout only);
+* ``score`` (PushT, DESIGN §5) -- mean over the episodes of each episode's score, the max over
+  its states of clip(coverage / 0.95, 0, 1) (``meta/score``, ``meta/plan_score`` of the
+  results; ``planning.results``): ``plan_score`` on the imagined plan, ``roll_score`` in the
+  simulator; undefined for envs without a task reward (NaN in the results).
 
 Across seeds each metric is reported as mean and population std (``numpy.std``), with the
 number of seeds; a metric undefined for a seed (no satisfied episode: no steps) is left out.
@@ -37,11 +41,14 @@ __all__ = ["METRICS", "Group", "ResultSet", "aggregate", "condition_of", "group_
            "load_results", "method_label"]
 
 METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", "roll_fail",
-           "roll_steps", "roll_sat_limit", "replans", "perturbations")
+           "roll_steps", "roll_sat_limit", "replans", "perturbations", "plan_score",
+           "roll_score")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
+# Per-episode scores (PushT); results written before they existed read as NaN (undefined).
+_OPTIONAL_FLOATS = ("score", "plan_score")
 
 
 def condition_of(rollout: Mapping[str, Any] | None) -> str:
@@ -143,10 +150,14 @@ def load_results(paths: Iterable[str | os.PathLike[str]]) -> list[ResultSet]:
                                               attrs.get("rollout", {}).get("perturb")):
                     raise InputError("part holds another env, method or condition than "
                                      f"{parts[0].name}", path=str(part))
-                metas.append({n: np.array(ds[f"meta/{n}"]) for n in _META})
+                m = {n: np.array(ds[f"meta/{n}"]) for n in _META}
+                for n in _OPTIONAL_FLOATS:
+                    m[n] = (np.array(ds[f"meta/{n}"], dtype=np.float64) if f"meta/{n}" in ds
+                            else np.full(len(m["task"]), np.nan))
+                metas.append(m)
                 hashes.append(ds.stored_content_hash or "")
         assert attrs is not None
-        meta = {n: np.concatenate([m[n] for m in metas]) for n in _META}
+        meta = {n: np.concatenate([m[n] for m in metas]) for n in (*_META, *_OPTIONAL_FLOATS)}
         out.append(ResultSet(path=str(path), parts=parts, attrs=attrs, meta=meta,
                              content_hashes=hashes))
     return out
@@ -178,6 +189,13 @@ def _pct(mask: np.ndarray) -> float | None:
     return float(100.0 * mask.mean()) if mask.size else None
 
 
+def _mean_defined(values: np.ndarray) -> float | None:
+    """Mean of the finite values (the episodes that have a score), None when there are none."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else None
+
+
 def seed_metrics(meta: Mapping[str, np.ndarray]) -> dict[str, float | None]:
     """The metrics of one (split, seed) pool of episodes (arrays of per-episode values)."""
     has_plan = meta["plan_verdict"] != ""
@@ -197,6 +215,9 @@ def seed_metrics(meta: Mapping[str, np.ndarray]) -> dict[str, float | None]:
         "roll_sat_limit": _pct(meta["verdict_limit"] == "satisfied"),
         "replans": float(meta["replans"].mean()) if len(rv) else None,
         "perturbations": float(meta["perturbations"].mean()) if len(rv) else None,
+        "plan_score": _mean_defined(meta["plan_score"][has_plan]) if "plan_score" in meta
+        else None,
+        "roll_score": _mean_defined(meta["score"]) if "score" in meta else None,
     }
 
 
@@ -241,7 +262,8 @@ def group_metrics(results: Sequence[ResultSet]) -> list[Group]:
             # A canonical order: shards and a merged file must give the same floating sums.
             members.sort(key=lambda x: (str(x[0].meta["task"][x[1]]),
                                         int(x[0].meta["start_index"][x[1]])))
-            meta = {n: np.asarray([rs.meta[n][i] for rs, i in members]) for n in _META}
+            meta = {n: np.asarray([rs.meta[n][i] for rs, i in members])
+                    for n in (*_META, *_OPTIONAL_FLOATS) if n in members[0][0].meta}
             per_seed.setdefault(split, {})[seed] = seed_metrics(meta)
             episodes.setdefault(split, {})[seed] = len(members)
             sources.extend(members)

@@ -10,9 +10,20 @@ Tables (rows: env x method x condition; columns per task split, train and test f
 3. **Episode limit and replanning**: satisfaction at the env's D4RL episode limit (600 / 800
    steps on Maze2d, the second figure next to the paper's 50-option limit), replans and
    perturbations per episode, episodes and seeds.
+4. **PushT** (Table II layout, only when PushT results are given): rows method x LTL set
+   (training / test), columns rollout satisfaction rate (%) and score (mean over episodes of
+   the episode's max clip(coverage / 0.95, 0, 1); ``evaluation.metrics``), mean ± std over
+   seeds, nominal rollouts; ``paper=True`` adds the paper's pair.
+5. **Quadruped** (Table III layout, only when quadruped-lab / -office results are given):
+   rows env x method (x task set), columns "LTL" = nominal rollout satisfaction (%) and
+   "Perturbation" = the ``--perturb`` rollout's; ``paper=True`` adds the paper's pair.
 
-The paper's numbers (:data:`PAPER`) are transcribed from its Tables I-IV; PushT's single
-satisfaction column and the quadruped's are listed as rollout figures.
+The paper's numbers (:data:`PAPER`) are transcribed from its Tables I-IV: PushT's
+satisfaction (a closed-loop figure) is ``roll_sat`` and its score ``roll_score``; the
+quadruped's "LTL" and "Perturbation" columns are ``roll_sat`` of the nominal and perturbed
+conditions on the task set ``all`` (the room's task file has no train/test split). The
+paper's Table III names its baseline "LTLDoG" without saying S or R; it is listed under
+``ltldog-s``.
 """
 
 from __future__ import annotations
@@ -76,13 +87,17 @@ PAPER: dict[tuple[str, str, str], dict[str, dict[str, Stat]]] = {
                  "roll_fail": (2.6, 0.9), "plan_steps": (814.9, 10.8),
                  "roll_steps": (905.5, 15.5)}},
     ("pusht", "diffusion-policy", "nominal"): {
-        "train": {"roll_sat": (21.8, 1.02)}, "test": {"roll_sat": (32.8, 1.48)}},
+        "train": {"roll_sat": (21.8, 1.02), "roll_score": (0.388, 0.006)},
+        "test": {"roll_sat": (32.8, 1.48), "roll_score": (0.385, 0.028)}},
     ("pusht", "ltldog-s", "nominal"): {
-        "train": {"roll_sat": (28.7, 1.30)}, "test": {"roll_sat": (38.9, 2.91)}},
+        "train": {"roll_sat": (28.7, 1.30), "roll_score": (0.294, 0.006)},
+        "test": {"roll_sat": (38.9, 2.91), "roll_score": (0.300, 0.023)}},
     ("pusht", "ltldog-r", "nominal"): {
-        "train": {"roll_sat": (71.9, 1.77)}, "test": {"roll_sat": (62.9, 1.72)}},
+        "train": {"roll_sat": (71.9, 1.77), "roll_score": (0.289, 0.001)},
+        "test": {"roll_sat": (62.9, 1.72), "roll_score": (0.353, 0.004)}},
     ("pusht", "doppler", "nominal"): {
-        "train": {"roll_sat": (87.4, 0.84)}, "test": {"roll_sat": (94.1, 1.85)}},
+        "train": {"roll_sat": (87.4, 0.84), "roll_score": (0.386, 0.022)},
+        "test": {"roll_sat": (94.1, 1.85), "roll_score": (0.432, 0.042)}},
     ("quadruped-lab", "ltldog-s", "nominal"): {"all": {"roll_sat": (70.0, 0.0)}},
     ("quadruped-lab", "ltldog-s", "perturbed"): {"all": {"roll_sat": (45.0, 0.0)}},
     ("quadruped-lab", "doppler", "nominal"): {"all": {"roll_sat": (95.0, 0.0)}},
@@ -123,6 +138,7 @@ class Table:
     title: str
     columns: list[str]
     rows: list[list[str]]
+    lead: int = 3  # leading text columns (left-aligned); the rest are numbers
 
 
 @dataclass
@@ -134,6 +150,74 @@ class Report:
 
 
 _SPLIT_NAME = {"train": "Train", "test": "Test", "all": "All"}
+_LTL_SET = {"train": "Training", "test": "Test", "all": "All"}
+PUSHT_ENVS = ("pusht",)
+QUADRUPED_ENVS = ("quadruped-lab", "quadruped-office")
+
+
+def _paper_for(g: Group, condition: str | None = None) -> dict[str, dict[str, Stat]]:
+    """The paper's figures of a group's row (only for a method at its deployment settings)."""
+    if g.label != g.method:
+        return {}
+    return paper_numbers(g.env_id, g.method, condition or g.condition)
+
+
+def pusht_table(groups: Sequence[Group], *, paper: bool = False) -> Table | None:
+    """Table II: PushT rows method x LTL set, rollout satisfaction (%) and score, nominal
+    rollouts (None without PushT results)."""
+    rows: list[list[str]] = []
+    for g in groups:
+        if g.env_id not in PUSHT_ENVS or g.condition != "nominal":
+            continue
+        pn = _paper_for(g)
+        for split in _splits([g]):
+            st = g.summary(split)
+            row = [g.label, _LTL_SET.get(split, split), fmt(st["roll_sat"]),
+                   fmt(st["roll_score"], 3)]
+            if paper:
+                p = pn.get(split, {})
+                row += [_fmt_paper(p.get("roll_sat")), _fmt_paper(p.get("roll_score"), 3)]
+            rows.append(row)
+    if not rows:
+        return None
+    cols = ["Method", "LTL set", "Satisf. rate (%)", "Score"]
+    if paper:
+        cols += ["Paper satisf. (%)", "Paper score"]
+    return Table("PushT: satisfaction rate (%) and score - Table II layout", cols, rows,
+                 lead=2)
+
+
+def quadruped_table(groups: Sequence[Group], *, paper: bool = False) -> Table | None:
+    """Table III: quadruped rows env x method (x task set), "LTL" = nominal and "Perturbation"
+    = perturbed rollout satisfaction (%) (None without quadruped results)."""
+    by_row: dict[tuple[str, str, str], dict[str, Group]] = {}
+    for g in groups:
+        if g.env_id not in QUADRUPED_ENVS or g.condition not in ("nominal", "perturbed"):
+            continue
+        by_row.setdefault((g.env_id, g.label, g.method), {})[g.condition] = g
+    rows: list[list[str]] = []
+    for (env_id, label, _method), conds in sorted(by_row.items()):
+        splits = _splits(list(conds.values()))
+        for split in splits:
+            cells = []
+            for cond in ("nominal", "perturbed"):
+                g = conds.get(cond)
+                cells.append(fmt(g.summary(split)["roll_sat"]) if g is not None
+                             and split in g.per_seed else "-")
+            row = [env_id, label, _LTL_SET.get(split, split), *cells]
+            if paper:
+                any_g = next(iter(conds.values()))
+                for cond in ("nominal", "perturbed"):
+                    p = _paper_for(any_g, cond).get(split, {})
+                    row.append(_fmt_paper(p.get("roll_sat"), 0))
+            rows.append(row)
+    if not rows:
+        return None
+    cols = ["Env", "Method", "LTL set", "LTL", "Perturbation"]
+    if paper:
+        cols += ["Paper LTL", "Paper perturbation"]
+    return Table("Quadruped: rollout satisfaction rate (%), nominal (LTL) and perturbed - "
+                 "Table III layout", cols, rows, lead=3)
 
 
 def build_report(groups: Sequence[Group], *, paper: bool = False) -> Report:
@@ -181,7 +265,11 @@ def build_report(groups: Sequence[Group], *, paper: bool = False) -> Report:
         t1.rows.append(row1)
         t2.rows.append(row2)
         t3.rows.append(row3)
-    return Report(groups=list(groups), splits=splits, tables=[t1, t2, t3], paper=paper)
+    tables = [t1, t2, t3]
+    for extra in (pusht_table(groups, paper=paper), quadruped_table(groups, paper=paper)):
+        if extra is not None:
+            tables.append(extra)
+    return Report(groups=list(groups), splits=splits, tables=tables, paper=paper)
 
 
 def rich_tables(report: Report) -> list[Any]:
@@ -192,7 +280,7 @@ def rich_tables(report: Report) -> list[Any]:
     for t in report.tables:
         rt = RichTable(title=t.title, title_justify="left", show_lines=False)
         for k, c in enumerate(t.columns):
-            rt.add_column(c, justify="left" if k < 3 else "right", no_wrap=k >= 3)
+            rt.add_column(c, justify="left" if k < t.lead else "right", no_wrap=k >= t.lead)
         for row in t.rows:
             rt.add_row(*row)
         out.append(rt)
@@ -201,7 +289,8 @@ def rich_tables(report: Report) -> list[Any]:
 
 def markdown_table(t: Table) -> str:
     lines = [f"**{t.title}**", "", "| " + " | ".join(t.columns) + " |",
-             "|" + "|".join("---" if k < 3 else "---:" for k in range(len(t.columns))) + "|"]
+             "|" + "|".join("---" if k < t.lead else "---:" for k in range(len(t.columns)))
+             + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in t.rows]
     return "\n".join(lines)
 
@@ -224,6 +313,9 @@ def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
     return {
         "schema": REPORT_SCHEMA,
         "groups": groups,
+        # The printed tables cell for cell (Tables I/IV layouts, and II / III when present).
+        "tables": [{"title": t.title, "columns": t.columns, "rows": t.rows}
+                   for t in report.tables],
         "inputs": [{"path": r.path, "parts": [str(p) for p in r.parts],
                     "content_hashes": r.content_hashes, "env": r.env_id, "method": r.method,
                     "condition": r.condition, "episodes": int(len(r.meta["task"]))}
@@ -260,7 +352,10 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         md += ["Mean ± std over seeds (population std); rates in %, steps of satisfied "
                "episodes. P = planning (options chained on the model's predictions), R = "
                "rollout (closed loop in the simulator). Failure = the formula became false; "
-               "sat@limit = satisfied within the env's D4RL episode limit.", ""]
+               "sat@limit = satisfied within the env's D4RL episode limit."
+               + (" PushT score = mean over episodes of the episode's max "
+                  "clip(coverage / 0.95, 0, 1), rollout." if any(
+                      g.env_id in PUSHT_ENVS for g in report.groups) else ""), ""]
         for title, name in made:
             if name:
                 md += [f"## {title}", "", f"![{title}]({name})", ""]

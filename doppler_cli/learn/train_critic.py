@@ -6,7 +6,9 @@ One step, for a batch of B transitions ``(s_0, φ, o, r, s_k, φ_k, done)``:
    the window itself, see ``models.critic`` for what enters), formulas φ drawn uniformly
    from the non-terminal rows of the training closure;
 2. ``r``, ``done``, ``φ_k`` from a :class:`~doppler_cli.learn.transitions.TransitionTable`
-   built once at the start (label convention: ``learn.transitions``);
+   built once at the start (label convention: ``learn.transitions``); on an env with a task
+   reward (PushT) ``r`` adds ``task_reward_weight · (R(s_k) − R(s_0))``, φ = ``true`` joins
+   the drawn formulas and is terminal only once the task is done (``learn.transitions``);
 3. M target proposals at ``s_k`` (a :class:`TargetSource`), the best by the target Q1,
    smoothed by clipped noise (σ 0.02, clip 0.05, normalized units, then clipped to [-1, 1]);
 4. ``y = r + γ^k (1 − done) min(Q1', Q2')`` (:func:`td_targets`), loss
@@ -38,8 +40,8 @@ Files beside the output checkpoint ``RUN/critic.pt``: ``critic.train.pt`` (resum
 
 Determinism: step s draws everything from a generator seeded by (seed, rank, s); bank chunk
 fill j from (seed, rank, j); so a resumed run (the bank is re-sampled from its seeds) repeats
-the uninterrupted one. DDP under ``torchrun`` as for diffusion (the helpers of
-``learn.train_diffusion``): every rank trains on ``batch_size / world`` transitions, keeps its
+the uninterrupted one. DDP under ``torchrun`` as for diffusion (the run control of
+``learn.run``): every rank trains on ``batch_size / world`` transitions, keeps its
 own share of the bank, and rank 0 writes.
 """
 
@@ -50,8 +52,6 @@ import dataclasses
 import json
 import math
 import os
-import signal
-import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -61,7 +61,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.distributed as dist
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -72,11 +71,10 @@ from doppler_cli.artifacts import (
     open_dataset,
     validate,
 )
-from doppler_cli.artifacts.jsonl import dumps_record
 from doppler_cli.console import log, progress
-from doppler_cli.errors import InputError, WorkError
+from doppler_cli.errors import InputError
 from doppler_cli.ltl import Closure
-from doppler_cli.models.checkpoint import load_torch, save_torch_atomic
+from doppler_cli.models.checkpoint import save_torch_atomic
 from doppler_cli.models.critic import (
     CriticConfig,
     TwinCritic,
@@ -90,17 +88,40 @@ from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.rgcn import FormulaGraphs, GraphTensors
 from doppler_cli.models.sampling import sample_iid
 
-# The diffusion trainer's run machinery (process group, signals, metrics file, run paths).
-from .train_diffusion import (
+from .run import (
+    Metrics,
     RunPaths,
-    TrainingData,
-    TrainingInterrupted,
-    _Metrics,
-    _StopSignals,
+    StateSaves,
+    StopSignals,
+    agree,
+    apply_preset,
+    barrier,
+    check_at_least,
+    check_finite_loss,
+    check_holdout,
+    check_lr,
+    check_same_run,
+    check_state_format,
+    check_state_inputs,
+    cpu_state,
+    ddp_wrap,
     distributed,
+    key_generator,
+    local_batch,
+    open_state,
+    restore_progress,
+    set_threads,
+    state_payload,
 )
-from .transitions import TransitionTable, monte_carlo_outcomes, progress_windows
-from .windows import transitions, window_starts
+from .train_diffusion import TrainingData
+from .transitions import (
+    TransitionTable,
+    default_task_reward_weight,
+    env_task_reward,
+    monte_carlo_outcomes,
+    progress_windows,
+)
+from .windows import masked_window_starts, transitions
 
 TRAIN_FORMAT = "doppler.critic-train/1"
 TARGET_MODES = ("bank", "fresh")
@@ -138,6 +159,10 @@ class CriticTrainConfig:
     holdout: float = 0.02
     eval_pairs: int = 2048
     sample_batch: int = 256
+    # w of the combined reward r_LTL + w (R(s_k) - R(s_0)) for envs with a task reward
+    # (learn.transitions; PushT). None = the env's default (0 without a task reward), filled
+    # in by train() so checkpoints record the value used.
+    task_reward_weight: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -152,9 +177,6 @@ class CriticTrainConfig:
                             option_actions=self.option_actions,
                             shared_encoder=self.shared_encoder)
 
-
-# Fields that may change on --resume (they do not change what a step computes).
-RESUMABLE_CHANGES = ("steps", "checkpoint_every", "log_every")
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Seconds, for tests: a small MLP, 4 proposals, a 128-state bank.
@@ -178,48 +200,58 @@ PRESETS: dict[str, dict[str, Any]] = {
 def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
                    ) -> CriticTrainConfig:
     """The preset's values with the non-None ``overrides`` applied; InputError when invalid."""
-    if preset not in PRESETS:
-        raise InputError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
-    values = dict(PRESETS[preset])
-    for key, value in (overrides or {}).items():
-        if value is None:
-            continue
-        if key not in CriticTrainConfig.__dataclass_fields__:
-            raise InputError(f"unknown critic training setting '{key}'")
-        values[key] = value
+    values = apply_preset(PRESETS, preset, overrides, CriticTrainConfig.__dataclass_fields__,
+                          "critic training")
     values["hidden"] = tuple(int(h) for h in values.get("hidden", (256, 256)))
     cfg = CriticTrainConfig(**values)
-
-    def flag(name: str) -> str:
-        return "--" + name.replace("_", "-")
-
-    for name in ("batch_size", "steps", "n_targets", "bank_states", "bank_chunks",
-                 "checkpoint_every", "log_every", "target_every", "gnn_hidden", "gnn_layers",
-                 "sample_batch"):
-        if getattr(cfg, name) < 1:
-            raise InputError(f"{flag(name)} must be >= 1, got {getattr(cfg, name)}")
-    for name in ("bank_refresh", "eval_pairs"):
-        if getattr(cfg, name) < 0:
-            raise InputError(f"{flag(name)} must be >= 0, got {getattr(cfg, name)}")
+    check_at_least(cfg, ("batch_size", "steps", "n_targets", "bank_states", "bank_chunks",
+                         "checkpoint_every", "log_every", "target_every", "gnn_hidden",
+                         "gnn_layers", "sample_batch"), 1)
+    check_at_least(cfg, ("bank_refresh", "eval_pairs"), 0)
     if cfg.targets not in TARGET_MODES:
         raise InputError(f"--targets must be one of {', '.join(TARGET_MODES)}, got "
                          f"'{cfg.targets}'")
-    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
-        raise InputError(f"--lr must be a positive number, got {cfg.lr}")
+    check_lr(cfg.lr)
     if not 0.0 < cfg.gamma <= 1.0:
         raise InputError(f"--gamma must be in (0, 1], got {cfg.gamma}")
     if not 0.0 < cfg.tau <= 1.0:
         raise InputError(f"--tau must be in (0, 1], got {cfg.tau}")
     if cfg.noise_std < 0 or cfg.noise_clip < 0:
         raise InputError("--noise-std and --noise-clip must be >= 0")
-    if not 0.0 <= cfg.holdout < 1.0:
-        raise InputError(f"--holdout must be in [0, 1), got {cfg.holdout}")
+    check_holdout(cfg.holdout)
     if any(h < 1 for h in cfg.hidden):
         raise InputError(f"--hidden sizes must be positive, got {list(cfg.hidden)}")
+    if cfg.task_reward_weight is not None and not (
+            math.isfinite(cfg.task_reward_weight) and cfg.task_reward_weight >= 0):
+        raise InputError(f"--task-reward-weight must be a number >= 0, got "
+                         f"{cfg.task_reward_weight}")
     if cfg.bank_states % cfg.bank_chunks:
         raise InputError(f"--bank-states {cfg.bank_states} must be a multiple of "
                          f"--bank-chunks {cfg.bank_chunks}")
     return cfg
+
+
+def with_task_reward(config: CriticTrainConfig, env_id: str) -> CriticTrainConfig:
+    """``config`` with ``task_reward_weight`` resolved for ``env_id`` (None -> the env's
+    default); InputError for a weight > 0 on an env without a task reward."""
+    w = config.task_reward_weight
+    if w is None:
+        return dataclasses.replace(config, task_reward_weight=default_task_reward_weight(env_id))
+    if w > 0 and env_task_reward(env_id) is None:
+        raise InputError(f"--task-reward-weight {w:g}: env '{env_id}' has no task reward "
+                         "besides the formula (only pusht has one)")
+    return dataclasses.replace(config, task_reward_weight=float(w))
+
+
+def task_rewards_of(env_id: str, obs: np.ndarray, chunk: int = 65536) -> np.ndarray | None:
+    """Per-row task reward R(s) (T,) float64 of a dataset's obs, None without one (chunked:
+    the vectorized coverage holds a few (chunk, 9, 2) temporaries)."""
+    fn = env_task_reward(env_id)
+    if fn is None:
+        return None
+    o = np.asarray(obs)
+    return np.concatenate([fn(o[i:i + chunk]) for i in range(0, len(o), chunk)]) \
+        if len(o) else np.zeros(0)
 
 
 # -- inputs -------------------------------------------------------------------------------------
@@ -395,12 +427,6 @@ def diffusion_proposer(model: OptionDiffusion) -> Proposer:
     return propose
 
 
-def _generator(*keys: int) -> torch.Generator:
-    """A CPU generator that is a function of the keys only."""
-    state = np.random.SeedSequence(list(keys)).generate_state(2, dtype=np.uint32)
-    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
-
-
 def _device_generator(gen: torch.Generator, device: torch.device) -> torch.Generator:
     """A generator on ``device`` seeded from ``gen`` (samplers draw on the model's device)."""
     seed = int(torch.randint(0, 2**62, (1,), generator=gen))
@@ -506,7 +532,7 @@ class BankTargets(TargetSource):
 
     def _fill(self, j: int) -> None:
         t0 = time.perf_counter()
-        gen = _generator(self.seed, self.rank, _TAG_BANK, j)
+        gen = key_generator(self.seed, self.rank, _TAG_BANK, j)
         c = j % self.chunks
         lo = c * self.chunk_size
         which = torch.randint(len(self.run.starts), (self.chunk_size,), generator=gen)
@@ -602,21 +628,14 @@ def _state_payload(*, step: int, critic: TwinCritic, target: TwinCritic,
                    opt: torch.optim.Optimizer, config: CriticTrainConfig, seed: int, world: int,
                    inputs: Mapping[str, Any], elapsed: float, last: Mapping[str, Any]
                    ) -> dict[str, Any]:
-    return {
-        "format": TRAIN_FORMAT,
-        "step": step,
-        "seed": seed,
-        "world_size": world,
-        "critic_config": critic.config.to_dict(),
-        "train_config": config.to_dict(),
-        "inputs": dict(inputs),
-        "critic": {k: v.detach().cpu() for k, v in critic.state_dict().items()},
-        "target": {k: v.detach().cpu() for k, v in target.state_dict().items()},
-        "optimizer": opt.state_dict(),
-        "rng": {"torch": torch.get_rng_state()},
-        "elapsed_s": elapsed,
-        "last": dict(last),
-    }
+    return state_payload(
+        format=TRAIN_FORMAT, step=step, seed=seed, world=world, body={
+            "critic_config": critic.config.to_dict(),
+            "train_config": config.to_dict(),
+            "inputs": dict(inputs),
+            "critic": cpu_state(critic),
+            "target": cpu_state(target),
+        }, optimizer=opt, elapsed=elapsed, last=("last", dict(last)))
 
 
 def _check_resumable(state: Mapping[str, Any], *, path: Path, config: CriticTrainConfig,
@@ -624,30 +643,13 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: CriticTrai
                      world: int) -> None:
     """Refuse (InputError) a training state of another run."""
     where = str(path)
-    if state.get("format") != TRAIN_FORMAT:
-        raise InputError(f"not a critic training state (format {state.get('format')!r})",
-                         path=where)
-    old_inputs = dict(state.get("inputs") or {})
-    for key, value in inputs.items():
-        if old_inputs.get(key) != value:
-            raise InputError(f"training state was made from another {key.split('_')[0]} "
-                             "(content hash differs); use --force to start over", path=where)
-    old = dict(state.get("train_config") or {})
-    new = config.to_dict()
-    changed = sorted(k for k in set(old) | set(new)
-                     if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k))
-    if changed:
-        diffs = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
-        raise InputError(f"cannot resume with different settings ({diffs}); only "
-                         f"{', '.join(RESUMABLE_CHANGES)} may change", path=where)
-    if state.get("critic_config") != critic_config.to_dict():
-        raise InputError("training state's critic config differs from this run's", path=where)
-    if state.get("seed") != seed:
-        raise InputError(f"training state was seeded {state.get('seed')}, this run {seed}",
-                         path=where)
-    if state.get("world_size") != world:
-        raise InputError(f"training state was made by {state.get('world_size')} processes, "
-                         f"this run has {world}", path=where)
+    check_state_format(state, TRAIN_FORMAT, "critic", where)
+    check_state_inputs(state, inputs, where)
+    check_same_run(state, where, settings=config.to_dict(), model_key="critic_config",
+                   model_config=critic_config.to_dict(), model_what="critic", seed=seed,
+                   world=world,
+                   # states written before the setting existed trained without a task reward
+                   defaults={"task_reward_weight": 0.0})
 
 
 # -- the loop -----------------------------------------------------------------------------------
@@ -661,12 +663,6 @@ def split_episodes(episode_ends: np.ndarray, holdout: float, seed: int
         rng = np.random.default_rng(np.random.SeedSequence([seed, _TAG_SPLIT]))
         held[rng.choice(n, size=min(n_held, n - 1), replace=False)] = True
     return ~held, held
-
-
-def _starts_of(episode_ends: np.ndarray, mask: np.ndarray, horizon: int) -> np.ndarray:
-    starts = window_starts(episode_ends, horizon)
-    ep = np.searchsorted(episode_ends, starts, side="right")
-    return starts[mask[ep]]
 
 
 def train(
@@ -711,22 +707,17 @@ def train(
     if horizon is None or proposer is None:
         raise ValueError("train() needs a diffusion model, or a proposer and a horizon")
     k = horizon - 1
+    config = with_task_reward(config, data.base.env_id)
+    weight = float(config.task_reward_weight or 0.0)
     assign = check_inputs(data, closure, closure_path=closure_path,
                           dataset_path=data.base.paths[0])
     train_eps, held_eps = split_episodes(data.episode_ends, config.holdout, seed)
-    train_starts = _starts_of(data.episode_ends, train_eps, horizon)
-    held_starts = _starts_of(data.episode_ends, held_eps, horizon)
+    train_starts = masked_window_starts(data.episode_ends, train_eps, horizon)
+    held_starts = masked_window_starts(data.episode_ends, held_eps, horizon)
     if len(train_starts) == 0:
         raise InputError(f"no training episode has {horizon} steps for one window",
                          path=data.base.paths[0])
-    if not resume:
-        for p in (paths.output, paths.state):
-            if p.exists() and not force:
-                hint = (" (use --resume to continue that run, or --force)" if p == paths.state
-                        else " (use --force to overwrite)")
-                raise InputError("exists" + hint, path=str(p))
-    if preview and paths.preview.exists() and not (force or resume):
-        raise InputError("exists (use --force to overwrite)", path=str(paths.preview))
+    paths.refuse_existing(resume=resume, force=force, preview=preview)
     if preview and preview_formula is not None:  # a typo must not cost a training run
         from doppler_cli.ltl import LTLSyntaxError, parse
 
@@ -737,12 +728,8 @@ def train(
     inputs = dict(inputs or {"dataset_hash": data.base.content_hash})
 
     with distributed(device) as dd:
-        if threads is not None:
-            torch.set_num_threads(max(1, threads))
-        if config.batch_size % dd.world:
-            raise InputError(f"--batch-size {config.batch_size} is not divisible by the "
-                             f"{dd.world} processes")
-        local_batch = config.batch_size // dd.world
+        set_threads(threads)
+        batch = local_batch(config.batch_size, dd)
         if diffusion is not None:
             diffusion.to(dd.device).eval()  # proposals are sampled where the critic trains
         traj = transitions(data.obs, data.action)
@@ -757,28 +744,28 @@ def train(
         opt = torch.optim.Adam(critic.parameters(), lr=config.lr, foreach=True)
         step, elapsed_before = 0, 0.0
         last: dict[str, Any] = {}
-        state_obj: dict[str, Any] | None = None
-        if resume and paths.state.exists():
-            state_obj = load_torch(paths.state, what="training state")
+        state_obj = open_state(paths, resume=resume, is_main=dd.is_main)
+        if state_obj is not None:
             _check_resumable(state_obj, path=paths.state, config=config,
                              critic_config=critic_cfg, inputs=inputs, seed=seed,
                              world=dd.world)
             critic.load_state_dict(state_obj["critic"])
             target.load_state_dict(state_obj["target"])
-            opt.load_state_dict(state_obj["optimizer"])
-            torch.set_rng_state(state_obj["rng"]["torch"])
-            step = int(state_obj["step"])
-            elapsed_before = float(state_obj.get("elapsed_s", 0.0))
             last = dict(state_obj.get("last") or {})
-            if dd.is_main:
-                log(f"resuming {paths.state} at step {step}")
-        elif resume and dd.is_main:
-            log(f"no training state at {paths.state}: starting a new run")
+            step, elapsed_before = restore_progress(state_obj, opt, paths, is_main=dd.is_main)
 
         t_table = time.perf_counter()
-        table = TransitionTable.build(closure, assign, train_starts, k, config.gamma)
+        task_rows = task_rewards_of(data.base.env_id, data.obs) if weight > 0 else None
+        table = TransitionTable.build(closure, assign, train_starts, k, config.gamma,
+                                      task_rewards=task_rows, task_weight=weight)
         table_s = time.perf_counter() - t_table
         pool = np.nonzero(~closure.terminal)[0]
+        if weight > 0:
+            # The task goes on after the formula is satisfied (learn.transitions): the critic
+            # must know Q(s, true, o), which every satisfied formula bootstraps on.
+            pool = np.sort(np.append(pool, closure.true_index))
+        # Held-out sign agreement stays an LTL-only measure (Monte-Carlo LTL outcomes).
+        held_pool = np.nonzero(~closure.terminal)[0]
         graphs = FormulaGraphs(closure.formulas, closure.propositions, device=dd.device)
         all_graphs = graphs.all()
         data_n = normalizer.normalize(torch.as_tensor(traj)).to(dd.device)
@@ -789,7 +776,7 @@ def train(
         if dd.is_main:
             held_run = _Run(data_n, run.obs, torch.as_tensor(held_starts, device=dd.device),
                             horizon, critic, proposer, 1, 1)
-            held = build_heldout(closure, assign, data.episode_ends, held_starts, pool, k,
+            held = build_heldout(closure, assign, data.episode_ends, held_starts, held_pool, k,
                                  config.gamma, config.eval_pairs, seed,
                                  lambda w: held_run.windows(torch.as_tensor(w,
                                                             device=dd.device)), critic)
@@ -799,7 +786,9 @@ def train(
                 f"{table.n_sequences} distinct label sequences (table {table_s:.1f} s); "
                 f"targets {source.mode}"
                 + (f" (bank of {config.bank_states} x {config.n_targets})"
-                   if source.mode == "bank" else ""))
+                   if source.mode == "bank" else "")
+                + (f"; reward r_LTL + {weight:g} x task progress, true open until the task "
+                   "is done" if weight > 0 else ""))
         t_start = time.perf_counter()  # the bank's first fill counts as training time
         source.setup(run, seed, dd.rank, step)
         provenance = make_provenance(
@@ -808,17 +797,13 @@ def train(
                     "world_size": dd.world, "device": dd.device.type, "inputs": inputs},
             inputs=list(input_paths),
         )
-        net: torch.nn.Module = critic
-        if dd.enabled:
-            net = torch.nn.parallel.DistributedDataParallel(
-                critic, device_ids=[dd.device.index] if dd.device.type == "cuda" else None)
-        metrics = _Metrics(paths.metrics, provenance, step if state_obj else None) \
+        net = ddp_wrap(critic, dd)
+        metrics = Metrics(paths.metrics, provenance, step if state_obj else None) \
             if dd.is_main else None
 
         gamma_k = float(config.gamma) ** k
         recent: list[float] = []
         first_step = step
-        last_good = step if state_obj else None
         bar = None
         if dd.is_main and show_progress:
             from rich.progress import TextColumn
@@ -835,17 +820,20 @@ def train(
                     elapsed=elapsed_before + time.perf_counter() - t_start, last=last),
                     force=True)
 
+        saves = StateSaves(save_state, paths.state, every=config.checkpoint_every,
+                           steps=config.steps, resumed_at=step if state_obj else None)
+
         try:
-            with _StopSignals() as stop, (bar or contextlib.nullcontext()):
+            with StopSignals() as stop, (bar or contextlib.nullcontext()):
                 if bar is not None:
                     task = bar.add_task("train-critic", total=config.steps, completed=step,
                                         td="-", q="-", tps="-")
                 critic.train()
                 while step < config.steps:
                     source.maintain(step)
-                    gen = _generator(seed, dd.rank, _TAG_STEP, step)
-                    which, proposals = source.batch(local_batch, gen, step)
-                    phi = pool[torch.randint(len(pool), (local_batch,), generator=gen).numpy()]
+                    gen = key_generator(seed, dd.rank, _TAG_STEP, step)
+                    which, proposals = source.batch(batch, gen, step)
+                    phi = pool[torch.randint(len(pool), (batch,), generator=gen).numpy()]
                     w_np = which.cpu().numpy()
                     r_np, d_np, nxt_np = table.lookup(w_np, phi)
                     win = run.windows(which)
@@ -869,18 +857,9 @@ def train(
                     step += 1
                     if step % config.target_every == 0:
                         polyak_update(target, critic, config.tau)
-                    flags = torch.tensor([loss.detach().float().item(),
-                                          float(stop.signum is not None)])
-                    if dd.enabled:
-                        dist.all_reduce(flags)
-                        flags[0] /= dd.world
-                    value = float(flags[0])
-                    if not math.isfinite(value):
-                        where = (f"the last good training state is {paths.state} (step "
-                                 f"{last_good})" if last_good is not None
-                                 else "no training state was saved yet")
-                        raise WorkError(f"TD loss is {value} at step {step}; stopped ({where}; "
-                                        "try a lower --lr)")
+                    value, stopping = agree(loss, stop, dd)
+                    check_finite_loss(value, step=step, what="TD loss", state=paths.state,
+                                      last_good=saves.last_good)
                     recent.append(value)
                     elapsed = time.perf_counter() - t_start
                     tps = (step - first_step) * config.batch_size / max(elapsed, 1e-9)
@@ -909,15 +888,8 @@ def train(
                             last.update(heldout_agreement(critic, graphs, held))
                         metrics.write(last)
                         recent = []
-                    if flags[1] > 0:
-                        save_state()
-                        signum = stop.signum if stop.signum is not None else signal.SIGTERM
-                        raise TrainingInterrupted(signum, step, paths.state)
-                    if step % config.checkpoint_every == 0 and step < config.steps:
-                        save_state()
-                        last_good = step
-                if step > first_step or state_obj is None:
-                    save_state()
+                    saves.after_step(step, stopping=stopping, signum=stop.signum)
+                saves.finish(step)
         finally:
             if metrics is not None:
                 metrics.close()
@@ -931,6 +903,9 @@ def train(
                 "steps": step, "final_td_loss": last.get("td_loss"), "seed": seed,
                 "batch_size": config.batch_size, "targets": config.targets,
                 "world_size": dd.world, "k": k, "gamma": config.gamma,
+                "task_reward_weight": weight,
+                "reward": ("r_LTL + w (R(s_k) - R(s_0)), R = clip(coverage / 0.95, 0, 1); "
+                           "true is terminal only once R = 1" if weight > 0 else "r_LTL"),
                 "label_convention": "option from row i is charged with labels of rows "
                                     "i+1..i+k (learn.transitions)",
                 "inputs": inputs, "closure_formulas": len(closure),
@@ -947,6 +922,7 @@ def train(
                 "final_td_loss": last.get("td_loss"),
                 "transitions_per_s": round(tps, 1), "elapsed_s": round(elapsed, 2),
                 "table_s": round(table_s, 3), "label_sequences": table.n_sequences,
+                "task_reward_weight": weight,
                 "proposal_samples": source.samples, "proposal_s": round(source.seconds, 2),
                 "params": n_params, "world_size": dd.world, "device": dd.device.type,
                 "state": str(paths.state), "metrics": str(paths.metrics),
@@ -959,12 +935,5 @@ def train(
                                  obs=data.obs, formula=preview_formula, seed=seed,
                                  force=force or resume)
                 summary["preview"] = str(paths.preview)
-        if dd.enabled:
-            dist.barrier()
+        barrier(dd)
         return summary
-
-
-def print_summary(summary: Mapping[str, Any]) -> None:
-    """The one JSON line on stdout."""
-    sys.stdout.write(dumps_record(summary) + "\n")
-    sys.stdout.flush()

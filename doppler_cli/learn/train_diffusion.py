@@ -1,4 +1,4 @@
-"""Training the option diffusion model: presets, the loop, resume, signals, metrics, DDP.
+"""Training the option diffusion model: presets, data, the loop (run control: ``learn.run``).
 
 ``train(data, config, output, ...)`` trains on k-step windows of a dataset and writes the
 checkpoint (``models.checkpoint``, EMA weights) atomically to ``output``. Beside it:
@@ -26,20 +26,15 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
-import math
 import os
-import signal
-import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import torch.distributed as dist
 
 from doppler_cli.artifacts import (
     atomic_output,
@@ -49,21 +44,44 @@ from doppler_cli.artifacts import (
     open_dataset,
     validate,
 )
-from doppler_cli.artifacts.jsonl import dumps_record, provenance_record
-from doppler_cli.console import log, progress
-from doppler_cli.errors import DopplerError, InputError, WorkError
-from doppler_cli.models.checkpoint import (
-    diffusion_payload,
-    load_torch,
-    save_diffusion,
-    save_torch_atomic,
-)
+from doppler_cli.console import progress
+from doppler_cli.errors import InputError, WorkError
+from doppler_cli.models.checkpoint import diffusion_payload, save_diffusion, save_torch_atomic
 from doppler_cli.models.diffusion import DiffusionConfig, OptionDiffusion
 from doppler_cli.models.ema import EMA
 from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.sampling import sample_iid
 
-from .windows import WindowSampler, transitions, window_starts
+from .run import (
+    Metrics,
+    RunPaths,
+    StateSaves,
+    StopSignals,
+    agree,
+    apply_preset,
+    barrier,
+    check_at_least,
+    check_finite_loss,
+    check_lr,
+    check_same_run,
+    check_state_format,
+    cpu_state,
+    ddp_wrap,
+    distributed,
+    key_generator,
+    local_batch,
+    open_state,
+    restore_progress,
+    set_threads,
+    state_payload,
+)
+from .windows import (
+    WindowSampler,
+    continuous_boundaries,
+    merge_episodes,
+    transitions,
+    window_starts,
+)
 
 TRAIN_FORMAT = "doppler.diffusion-train/1"
 
@@ -85,10 +103,17 @@ class TrainConfig:
     log_every: int
     kernel_size: int = 5
     inpaint: str = "obs"
+    # Windows may span the cuts between physically continuous episodes (the long-horizon plan
+    # model of the Diffuser / LTLDoG baselines; TrainingData.window_ends).
+    cross_episodes: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["dim_mults"] = list(self.dim_mults)
+        if not self.cross_episodes:
+            # Absent when off: configs (and so checkpoints, resume checks) of runs made
+            # before the option existed stay the same.
+            del d["cross_episodes"]
         return d
 
     def model_config(self, obs_dim: int, act_dim: int,
@@ -99,9 +124,6 @@ class TrainConfig:
             kernel_size=self.kernel_size, inpaint=self.inpaint, position_dims=position_dims,
         )
 
-
-# Fields that may change when a run is resumed (they do not change what a step computes).
-RESUMABLE_CHANGES = ("steps", "checkpoint_every", "log_every")
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Seconds, for tests: a toy net on 8-step windows.
@@ -124,24 +146,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """The preset's values with the non-None ``overrides`` applied; InputError when invalid."""
-    if preset not in PRESETS:
-        raise InputError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
-    values = dict(PRESETS[preset])
-    for key, value in (overrides or {}).items():
-        if value is None:
-            continue
-        if key not in TrainConfig.__dataclass_fields__:
-            raise InputError(f"unknown training setting '{key}'")
-        values[key] = value
+    values = apply_preset(PRESETS, preset, overrides, TrainConfig.__dataclass_fields__)
     values["dim_mults"] = tuple(int(m) for m in values["dim_mults"])
     cfg = TrainConfig(**values)
-    positive = ("horizon", "n_diffusion_steps", "dim", "batch_size", "steps",
-                "checkpoint_every", "log_every", "kernel_size")
-    for name in positive:
-        if getattr(cfg, name) < 1:
-            raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
-        raise InputError(f"--lr must be a positive number, got {cfg.lr}")
+    check_at_least(cfg, ("horizon", "n_diffusion_steps", "dim", "batch_size", "steps",
+                         "checkpoint_every", "log_every", "kernel_size"), 1)
+    check_lr(cfg.lr)
     if not 0.0 <= cfg.ema_decay < 1.0:
         raise InputError(f"--ema-decay must be in [0, 1), got {cfg.ema_decay}")
     if cfg.kernel_size % 2 == 0:
@@ -167,6 +177,27 @@ class TrainingData:
     env_spec: dict[str, Any]
     content_hash: str
     paths: list[str]
+    # Whether the collector declares its episodes one continuous stream (each starts where the
+    # last ended: the Maze2d collector's chain=True, D4RL's never-reset maze2d stream), and
+    # the row ends of the shard parts read as one (each part starts afresh).
+    chained: bool = False
+    part_ends: np.ndarray | None = None
+
+    def window_ends(self, cross_episodes: bool = False) -> np.ndarray:
+        """The row ends windows are cut at: the episode ends, or with ``cross_episodes`` the
+        ends of the stretches of continuous episodes (cuts declared continuous by the
+        collector AND physically continuous, never a shard part's start)."""
+        if not cross_episodes:
+            return self.episode_ends
+        if not self.chained:
+            raise InputError("--cross-episodes: this dataset's episodes are not one "
+                             "continuous stream (its collector does not chain them: attrs "
+                             "collector.chain is not true)", path=self.paths[0])
+        ends = self.episode_ends
+        cont = continuous_boundaries(self.obs[:, list(self.position_dims)], ends)
+        if self.part_ends is not None and len(cont):
+            cont &= ~np.isin(ends[:-1], np.asarray(self.part_ends))
+        return merge_episodes(ends, cont)
 
     @property
     def obs_dim(self) -> int:
@@ -202,8 +233,19 @@ class TrainingData:
             obs=obs, action=action,
             episode_ends=np.asarray(arrays["meta/episode_ends"], dtype=np.int64),
             env_id=env_id, env_spec=dict(env_spec) if isinstance(env_spec, dict) else {},
-            content_hash=content_hash, paths=[where],
+            content_hash=content_hash, paths=[where], chained=_chained(attrs),
         )
+
+
+def _chained(attrs: Mapping[str, Any]) -> bool:
+    """Whether the dataset's collector declares its episodes one continuous stream."""
+    from doppler_cli.artifacts.importers import D4RL_FORMAT
+
+    col = attrs.get("collector")
+    if not isinstance(col, dict):
+        return False
+    # D4RL's maze2d generator never resets the point mass: a new goal is only a new target.
+    return col.get("chain") is True or col.get("source_format") == D4RL_FORMAT
 
 
 def load_training_data(path: str | os.PathLike[str]) -> TrainingData:
@@ -219,13 +261,17 @@ def load_training_data(path: str | os.PathLike[str]) -> TrainingData:
         with open_dataset(parts[0]) as ds:
             attrs = ds.attrs
         hashes = []
+        part_episodes = []
         for part in parts:
             with open_dataset(part) as ds:
                 hashes.append(ds.stored_content_hash or "")
+                part_episodes.append(ds.n_episodes)
         digest = "parts:" + ",".join(hashes)
         data = TrainingData.from_arrays({n: arrays[n] for n in names}, attrs, where=str(p),
                                         content_hash=digest)
         data.paths = [str(q) for q in parts]
+        # each part is collected on its own (a fresh start): a window never spans two
+        data.part_ends = np.asarray(arrays["meta/episode_ends"])[np.cumsum(part_episodes) - 1]
         return data
     with open_dataset(p) as ds:
         validate(ds)
@@ -235,142 +281,25 @@ def load_training_data(path: str | os.PathLike[str]) -> TrainingData:
     return TrainingData.from_arrays(arrays, attrs, where=str(p), content_hash=digest)
 
 
-# -- run files ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RunPaths:
-    """The files of one run, all beside the output checkpoint."""
-
-    output: Path
-    state: Path
-    metrics: Path
-    preview: Path
-
-    @classmethod
-    def of(cls, output: str | os.PathLike[str]) -> RunPaths:
-        out = Path(output)
-        stem = out.name[:-3] if out.name.endswith(".pt") else out.name
-        return cls(out, out.with_name(stem + ".train.pt"), out.with_name(stem + ".metrics.jsonl"),
-                   out.with_name(stem + ".preview.png"))
-
-
-# -- processes ----------------------------------------------------------------------------------
-@dataclass
-class Dist:
-    """Where this process stands in a (possibly one-process) run."""
-
-    rank: int = 0
-    world: int = 1
-    local_rank: int = 0
-    device: torch.device = dataclasses.field(default_factory=lambda: torch.device("cpu"))
-
-    @property
-    def enabled(self) -> bool:
-        return self.world > 1
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """``cpu``, ``cuda`` (error when absent) or ``auto`` (cuda when available)."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise InputError("--device cuda: no CUDA device is available (use cpu or auto)")
-        return torch.device("cuda", local_rank % torch.cuda.device_count())
-    if name != "cpu":
-        raise InputError(f"unknown device '{name}' (use cpu, cuda or auto)")
-    return torch.device("cpu")
-
-
-@contextlib.contextmanager
-def distributed(device_name: str) -> Iterator[Dist]:
-    """Join the torchrun process group when WORLD_SIZE > 1 (and leave it afterwards)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    device = resolve_device(device_name, local_rank)
-    if world <= 1:
-        yield Dist(device=device)
-        return
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    else:
-        # Processes share the cores: one thread each unless the machine has more to give.
-        local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // local_world))
-    dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    try:
-        yield Dist(rank=rank, world=world, local_rank=local_rank, device=device)
-    finally:
-        dist.destroy_process_group()
-
-
-class TrainingInterrupted(DopplerError):
-    """SIGTERM/SIGINT stopped the run after saving its state (exit 128 + signal)."""
-
-    def __init__(self, signum: int, step: int, state: Path) -> None:
-        name = signal.Signals(signum).name
-        super().__init__(f"{name} at step {step}: training state saved to {state} "
-                         "(continue with --resume)")
-        self.exit_code = 128 + int(signum)
-
-
-class _StopSignals:
-    """Record SIGTERM/SIGINT instead of dying, so the loop can save and exit at a step boundary.
-    A second SIGINT interrupts at once (a user who really wants out)."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> _StopSignals:
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGTERM, signal.SIGINT):
-                self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
-
-
 def _step_generator(seed: int, rank: int, step: int) -> torch.Generator:
     """The generator of one step's batch: a function of (seed, rank, step) only."""
-    state = np.random.SeedSequence([seed, rank, step]).generate_state(2, dtype=np.uint32)
-    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
+    return key_generator(seed, rank, step)
 
 
 # -- the loop -----------------------------------------------------------------------------------
 def _state_payload(*, step: int, model: OptionDiffusion, ema: EMA, opt: torch.optim.Optimizer,
                    config: TrainConfig, data: TrainingData, seed: int, world: int,
                    elapsed: float, last_loss: float | None) -> dict[str, Any]:
-    return {
-        "format": TRAIN_FORMAT,
-        "step": step,
-        "seed": seed,
-        "world_size": world,
-        "model_config": model.config.to_dict(),
-        "train_config": config.to_dict(),
-        "dataset": {"content_hash": data.content_hash, "env_id": data.env_id,
-                    "obs_dim": data.obs_dim, "act_dim": data.act_dim},
-        "normalizer": model.normalizer.to_state(),
-        "model": {k: v.detach().cpu() for k, v in model.net.state_dict().items()},
-        "ema": ema.state_dict(),
-        "optimizer": opt.state_dict(),
-        "rng": {"torch": torch.get_rng_state()},
-        "elapsed_s": elapsed,
-        "last_loss": last_loss,
-    }
+    return state_payload(
+        format=TRAIN_FORMAT, step=step, seed=seed, world=world, body={
+            "model_config": model.config.to_dict(),
+            "train_config": config.to_dict(),
+            "dataset": {"content_hash": data.content_hash, "env_id": data.env_id,
+                        "obs_dim": data.obs_dim, "act_dim": data.act_dim},
+            "normalizer": model.normalizer.to_state(),
+            "model": cpu_state(model.net),
+            "ema": ema.state_dict(),
+        }, optimizer=opt, elapsed=elapsed, last=("last_loss", last_loss))
 
 
 def _check_resumable(state: Mapping[str, Any], *, path: Path, config: TrainConfig,
@@ -378,9 +307,7 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: TrainConfi
                      world: int) -> None:
     """Refuse (InputError) a training state that belongs to another run."""
     where = str(path)
-    if state.get("format") != TRAIN_FORMAT:
-        raise InputError(f"not a diffusion training state (format {state.get('format')!r})",
-                         path=where)
+    check_state_format(state, TRAIN_FORMAT, "diffusion", where)
     ds = state.get("dataset") or {}
     if ds.get("env_id") != data.env_id:
         raise InputError(f"training state is for env '{ds.get('env_id')}', the dataset is "
@@ -392,56 +319,13 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: TrainConfi
     if ds.get("content_hash") != data.content_hash:
         raise InputError("training state was made from another dataset (content hash "
                          "differs); use --force to start over", path=where)
-    old = dict(state.get("train_config") or {})
-    new = config.to_dict()
-    changed = sorted(k for k in set(old) | set(new)
-                     if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k))
-    if changed:
-        diffs = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
-        raise InputError(f"cannot resume with different settings ({diffs}); only "
-                         f"{', '.join(RESUMABLE_CHANGES)} may change", path=where)
-    if state.get("model_config") != model_config.to_dict():
-        raise InputError("training state's model config differs from this run's", path=where)
-    if state.get("seed") != seed:
-        raise InputError(f"training state was seeded {state.get('seed')}, this run {seed}",
-                         path=where)
-    if state.get("world_size") != world:
-        raise InputError(f"training state was made by {state.get('world_size')} processes, "
-                         f"this run has {world} (the batches would differ)", path=where)
-
-
-class _Metrics:
-    """The metrics JSON-lines file (rank 0): header + records, flushed as they come."""
-
-    def __init__(self, path: Path, provenance: Mapping[str, Any], resume_step: int | None) -> None:
-        self.path = path
-        kept: list[str] = []
-        if resume_step is not None and path.exists():
-            # Records past the resumed step came from the part of the run that was lost.
-            for line in path.read_text(encoding="utf-8").splitlines():
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    continue
-                if "provenance" in rec or int(rec.get("step", 0)) <= resume_step:
-                    kept.append(line)
-        if not kept:
-            kept = [dumps_record(provenance_record(provenance))]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(path, "w", encoding="utf-8")  # noqa: SIM115 - closed by close()
-        self._f.write("\n".join(kept) + "\n")
-        self._f.flush()
-
-    def write(self, record: Mapping[str, Any]) -> None:
-        self._f.write(dumps_record(record) + "\n")
-        self._f.flush()
-
-    def close(self) -> None:
-        self._f.close()
+    check_same_run(state, where, settings=config.to_dict(), model_key="model_config",
+                   model_config=model_config.to_dict(), model_what="model", seed=seed,
+                   world=world, world_note=" (the batches would differ)")
 
 
 def _draw_preview(path: Path, model: OptionDiffusion, data: TrainingData, n: int, seed: int,
-                  force: bool) -> None:
+                  force: bool, cross_episodes: bool = False) -> None:
     """PNG: n dataset windows (left) beside n options sampled from the same starts (right)."""
     import cv2
 
@@ -449,7 +333,7 @@ def _draw_preview(path: Path, model: OptionDiffusion, data: TrainingData, n: int
     from doppler_cli.envs.schematic import compose, draw_schematic
 
     h = model.config.horizon
-    starts = window_starts(data.episode_ends, h)
+    starts = window_starts(data.window_ends(cross_episodes), h)
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(len(starts), size=min(n, len(starts)), replace=False))
     rows = starts[pick][:, None] + np.arange(h)
@@ -530,28 +414,18 @@ def train(
     SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU threads (per process).
     """
     paths = RunPaths.of(output)
-    starts = window_starts(data.episode_ends, config.horizon)
+    window_ends = data.window_ends(config.cross_episodes)
+    starts = window_starts(window_ends, config.horizon)
     if len(starts) == 0:
-        longest = int(np.max(np.diff(np.concatenate([[0], data.episode_ends]))))
-        raise InputError(f"no episode has {config.horizon} steps for one window "
+        longest = int(np.max(np.diff(np.concatenate([[0], window_ends]))))
+        what = "continuous stretch of episodes" if config.cross_episodes else "episode"
+        raise InputError(f"no {what} has {config.horizon} steps for one window "
                          f"(longest has {longest}; lower --horizon)", path=data.paths[0])
-    if not resume:
-        # Refuse before any work: an existing output or another run's state.
-        for p in (paths.output, paths.state):
-            if p.exists() and not force:
-                hint = " (use --resume to continue that run, or --force)" if p == paths.state \
-                    else " (use --force to overwrite)"
-                raise InputError("exists" + hint, path=str(p))
-    if preview and paths.preview.exists() and not (force or resume):
-        raise InputError("exists (use --force to overwrite)", path=str(paths.preview))
+    paths.refuse_existing(resume=resume, force=force, preview=bool(preview))
 
     with distributed(device) as dd:
-        if threads is not None:
-            torch.set_num_threads(max(1, threads))
-        if config.batch_size % dd.world:
-            raise InputError(f"--batch-size {config.batch_size} is not divisible by the "
-                             f"{dd.world} processes")
-        local_batch = config.batch_size // dd.world
+        set_threads(threads)
+        batch = local_batch(config.batch_size, dd)
         model_cfg = config.model_config(data.obs_dim, data.act_dim, data.position_dims)
         traj = transitions(data.obs, data.action)
         normalizer = LimitsNormalizer.fit(traj)
@@ -561,21 +435,13 @@ def train(
         opt = make_optimizer(model, config.lr)
         step, elapsed_before = 0, 0.0
 
-        state_obj: dict[str, Any] | None = None
-        if resume and paths.state.exists():
-            state_obj = load_torch(paths.state, what="training state")
+        state_obj = open_state(paths, resume=resume, is_main=dd.is_main)
+        if state_obj is not None:
             _check_resumable(state_obj, path=paths.state, config=config, data=data,
                              model_config=model_cfg, seed=seed, world=dd.world)
             model.net.load_state_dict(state_obj["model"])
             ema.load_state_dict(state_obj["ema"])
-            opt.load_state_dict(state_obj["optimizer"])
-            torch.set_rng_state(state_obj["rng"]["torch"])
-            step = int(state_obj["step"])
-            elapsed_before = float(state_obj.get("elapsed_s", 0.0))
-            if dd.is_main:
-                log(f"resuming {paths.state} at step {step}")
-        elif resume and dd.is_main:
-            log(f"no training state at {paths.state}: starting a new run")
+            step, elapsed_before = restore_progress(state_obj, opt, paths, is_main=dd.is_main)
 
         provenance = make_provenance(
             argv=argv, seed=seed,
@@ -585,14 +451,10 @@ def train(
         )
         sampler = WindowSampler(normalizer.normalize(torch.as_tensor(traj)).to(dd.device),
                                 starts, config.horizon)
-        net: torch.nn.Module = model
-        if dd.enabled:
-            net = torch.nn.parallel.DistributedDataParallel(
-                model, device_ids=[dd.device.index] if dd.device.type == "cuda" else None)
-        metrics = _Metrics(paths.metrics, provenance, step if state_obj else None) \
+        net = ddp_wrap(model, dd)
+        metrics = Metrics(paths.metrics, provenance, step if state_obj else None) \
             if dd.is_main else None
 
-        last_good = step if state_obj else None
         recent: list[float] = []
         last_loss: float | None = state_obj.get("last_loss") if state_obj else None
         t_start = time.perf_counter()
@@ -613,28 +475,22 @@ def train(
                     elapsed=elapsed_before + time.perf_counter() - t_start,
                     last_loss=last_loss), force=True)
 
+        saves = StateSaves(save_state, paths.state, every=config.checkpoint_every,
+                           steps=config.steps, resumed_at=step if state_obj else None)
+
         try:
-            with _StopSignals() as stop, (bar or contextlib.nullcontext()):
+            with StopSignals() as stop, (bar or contextlib.nullcontext()):
                 if bar is not None:
                     task = bar.add_task("train-diffusion", total=config.steps, completed=step,
                                         loss="-", wps="-")
                 model.train()
                 while step < config.steps:
-                    loss = train_step(model, net, opt, ema, sampler, local_batch,
+                    loss = train_step(model, net, opt, ema, sampler, batch,
                                       _step_generator(seed, dd.rank, step))
                     step += 1
-                    flags = torch.tensor([loss.detach().float().item(),
-                                          float(stop.signum is not None)])
-                    if dd.enabled:
-                        dist.all_reduce(flags)
-                        flags[0] /= dd.world
-                    value = float(flags[0])
-                    if not math.isfinite(value):
-                        where = (f"the last good training state is {paths.state} (step "
-                                 f"{last_good})" if last_good is not None
-                                 else "no training state was saved yet")
-                        raise WorkError(f"loss is {value} at step {step}; stopped ({where}; "
-                                        "try a lower --lr)")
+                    value, stopping = agree(loss, stop, dd)
+                    check_finite_loss(value, step=step, what="loss", state=paths.state,
+                                      last_good=saves.last_good)
                     last_loss = value
                     recent.append(value)
                     done = step - first_step
@@ -650,15 +506,8 @@ def train(
                             "elapsed_s": elapsed_before + time.perf_counter() - t_start,
                         })
                         recent = []
-                    if flags[1] > 0:
-                        save_state()
-                        signum = stop.signum if stop.signum is not None else signal.SIGTERM
-                        raise TrainingInterrupted(signum, step, paths.state)
-                    if step % config.checkpoint_every == 0 and step < config.steps:
-                        save_state()
-                        last_good = step
-                if step > first_step or state_obj is None:
-                    save_state()
+                    saves.after_step(step, stopping=stopping, signum=stop.signum)
+                saves.finish(step)
         finally:
             if metrics is not None:
                 metrics.close()
@@ -687,14 +536,8 @@ def train(
                 "metrics": str(paths.metrics),
             }
             if preview:
-                _draw_preview(paths.preview, ema_model, data, preview, seed, force or resume)
+                _draw_preview(paths.preview, ema_model, data, preview, seed, force or resume,
+                              config.cross_episodes)
                 summary["preview"] = str(paths.preview)
-        if dd.enabled:
-            dist.barrier()
+        barrier(dd)
         return summary
-
-
-def print_summary(summary: Mapping[str, Any]) -> None:
-    """The one JSON line on stdout."""
-    sys.stdout.write(dumps_record(summary) + "\n")
-    sys.stdout.flush()

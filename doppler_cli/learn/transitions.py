@@ -29,10 +29,30 @@ the planner's "progress on what was executed" needs no off-by-one shift.
 Rewards are the paper's: +1 when a step progresses φ ≠ true to true, −1 when φ ≠ false goes
 to false, else 0; the option reward is ``Σ_t γ^t r_t``; ``true``/``false`` are absorbing with
 reward 0 (the episode ends there), so ``done`` = φ_k is ``true`` or ``false``.
+
+Envs whose task is the formula AND a manipulation goal (PushT: finish the push)
+------------------------------------------------------------------------------
+Such an env has a task reward R(s) in [0, 1] (PushT: ``clip(coverage / 0.95, 0, 1)``, the
+:func:`env_task_reward` lookup) and a weight w > 0 (a recorded critic setting, default per
+env). Then, for a window from row i to row i+k:
+
+* ``r = r_LTL(φ, labels) + w · (R(s_{i+k}) − R(s_i))`` (the LTL part exactly as above; the
+  push's progress is not discounted inside the window, and summed along a chain it telescopes
+  to w times the push made);
+* ``true`` is no longer absorbing: the task still wants the push finished, so an episode whose
+  formula became true runs on with φ = ``true`` (LTL reward 0 from then on) and the critic is
+  trained on φ = ``true`` too (it is added to the training formulas);
+* ``done`` = φ_k is ``false``, or φ_k is ``true`` and the push is finished
+  (R(s_{i+k}) = 1, DP's success), so a satisfied formula bootstraps on Q(s_k, true, ·).
+
+With w = 0 (Maze2d, quadruped, or ``--task-reward-weight 0``) nothing of this applies and
+every array is bit-identical to the LTL-only transitions.
 """
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,14 +60,57 @@ import numpy as np
 from doppler_cli.ltl import Closure
 
 __all__ = [
+    "TASK_REWARD_ENVS",
+    "TaskProgress",
     "TransitionTable",
     "Transitions",
+    "default_task_reward_weight",
+    "env_task_reward",
     "monte_carlo_outcomes",
     "option_steps",
     "progress_windows",
+    "task_progress",
     "unique_sequences",
     "window_assignments",
 ]
+
+# Envs with a task reward besides the formula: env id -> module exposing ``task_reward(obs)``
+# (vectorized, values in [0, 1], 1 = the manipulation is finished) and
+# ``TASK_REWARD_WEIGHT`` (the default w). Imported lazily: training Maze2d never loads pymunk.
+TASK_REWARD_ENVS: dict[str, str] = {"pusht": "doppler_cli.envs.pusht"}
+
+
+def env_task_reward(env_id: str) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The env's task reward R(obs) (vectorized over rows), or None when it has none."""
+    name = TASK_REWARD_ENVS.get(env_id)
+    return None if name is None else importlib.import_module(name).task_reward
+
+
+def default_task_reward_weight(env_id: str) -> float:
+    """The default w of the combined reward: the env's ``TASK_REWARD_WEIGHT``, 0 without a
+    task reward."""
+    name = TASK_REWARD_ENVS.get(env_id)
+    return 0.0 if name is None else float(importlib.import_module(name).TASK_REWARD_WEIGHT)
+
+
+@dataclass(frozen=True)
+class TaskProgress:
+    """The push's part of every window: ``progress`` (N,) float64 = R(s_{i+k}) − R(s_i),
+    ``success`` (N,) bool = R(s_{i+k}) >= 1 (the task is finished at the window's end)."""
+
+    progress: np.ndarray
+    success: np.ndarray
+
+
+def task_progress(reward_rows: np.ndarray, starts: np.ndarray, k: int) -> TaskProgress:
+    """Per-window progress from per-row task rewards ``reward_rows`` (T,) (e.g.
+    ``task_reward(data.obs)``) for windows starting at ``starts`` (N,) of k steps."""
+    r = np.asarray(reward_rows, dtype=np.float64)
+    s = np.asarray(starts, dtype=np.int64)
+    if s.size and (s.min() < 0 or s.max() + k >= len(r)):
+        raise ValueError("a window runs past the end of the task rewards")
+    end = r[s + k]
+    return TaskProgress(progress=end - r[s], success=end >= 1.0)
 
 
 def option_steps(horizon: int) -> int:
@@ -144,7 +207,11 @@ class TransitionTable:
 
     ``sequence`` (N,) maps a window to its row in the (U, F) tables ``reward`` (float32),
     ``done`` (bool), ``next_formula`` (int32). Memory is U x F x 9 bytes (the reference's
-    per-window cache would be N x F)."""
+    per-window cache would be N x F).
+
+    With a task reward (``task`` per window and ``task_weight`` w > 0, module docstring) the
+    LTL tables keep ``true`` absorbing and :meth:`lookup` adds ``w · progress``, and makes
+    ``true`` non-terminal until the task is finished; with w = 0 lookups are the LTL's."""
 
     sequence: np.ndarray
     reward: np.ndarray
@@ -152,16 +219,30 @@ class TransitionTable:
     next_formula: np.ndarray
     k: int
     gamma: float
+    task: TaskProgress | None = None
+    task_weight: float = 0.0
+    true_index: int = -1
+    false_index: int = -1
 
     @classmethod
     def build(cls, closure: Closure, assign: np.ndarray, starts: np.ndarray, k: int,
-              gamma: float) -> TransitionTable:
-        """Tabulate all windows starting at ``starts`` against all closure formulas."""
+              gamma: float, *, task_rewards: np.ndarray | None = None,
+              task_weight: float = 0.0) -> TransitionTable:
+        """Tabulate all windows starting at ``starts`` against all closure formulas;
+        ``task_rewards`` (T,) per-row R(s) with ``task_weight`` w > 0 add the task's part."""
         uniq, inverse = unique_sequences(window_assignments(assign, starts, k))
         formulas = np.arange(len(closure), dtype=np.int64)
         tr = progress_windows(closure, formulas[None, :], uniq[:, None, :], gamma)
+        task = None
+        weight = float(task_weight)
+        if weight != 0.0:
+            if task_rewards is None:
+                raise ValueError("a task reward weight needs the per-row task rewards")
+            task = task_progress(task_rewards, starts, k)
         return cls(sequence=inverse, reward=tr.reward.astype(np.float32), done=tr.done,
-                   next_formula=tr.next_formula, k=k, gamma=float(gamma))
+                   next_formula=tr.next_formula, k=k, gamma=float(gamma), task=task,
+                   task_weight=weight if task is not None else 0.0,
+                   true_index=closure.true_index, false_index=closure.false_index)
 
     @property
     def n_sequences(self) -> int:
@@ -169,15 +250,25 @@ class TransitionTable:
 
     @property
     def nbytes(self) -> int:
+        extra = (self.task.progress.nbytes + self.task.success.nbytes
+                 if self.task is not None else 0)
         return int(self.sequence.nbytes + self.reward.nbytes + self.done.nbytes
-                   + self.next_formula.nbytes)
+                   + self.next_formula.nbytes + extra)
 
     def lookup(self, windows: np.ndarray, formulas: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(reward, done, next_formula)`` for window numbers and closure rows (same shape)."""
-        u = self.sequence[np.asarray(windows, dtype=np.int64)]
+        w = np.asarray(windows, dtype=np.int64)
+        u = self.sequence[w]
         f = np.asarray(formulas, dtype=np.int64)
-        return self.reward[u, f], self.done[u, f], self.next_formula[u, f]
+        reward, done, nxt = self.reward[u, f], self.done[u, f], self.next_formula[u, f]
+        if self.task is None:
+            return reward, done, nxt
+        reward = (reward.astype(np.float64) + self.task_weight * self.task.progress[w]
+                  ).astype(np.float32)
+        # true is not the end while the push is unfinished (module docstring).
+        done = (nxt == self.false_index) | ((nxt == self.true_index) & self.task.success[w])
+        return reward, done, nxt
 
 
 def monte_carlo_outcomes(

@@ -2,8 +2,15 @@
 
 A window of ``horizon`` = k+1 steps starting at row ``i`` is ``[action_t, obs_t]`` for
 t = i .. i+k; it must end inside the episode that holds ``i`` (windows never straddle the cut
-between two episodes, whose states do not follow each other). Episodes shorter than the
-horizon contribute no window.
+between two episodes, whose states do not follow each other, unless the caller merged them
+with :func:`merge_episodes`). Episodes shorter than the horizon contribute no window.
+
+Long-horizon plan models (Diffuser / LTLDoG, H = 256-512) need windows longer than most
+episodes: the Maze2d collector cuts an episode at each goal but starts the next where the last
+one ended (D4RL's continuous stream). :func:`merge_episodes` joins such physically continuous
+neighbours into one stretch (``train-diffusion --cross-episodes``), and
+:func:`continuous_boundaries` is the physical check that a cut is not a reset: the jump across
+it is no larger than what one step moves inside an episode.
 """
 
 from __future__ import annotations
@@ -29,6 +36,51 @@ def window_starts(episode_ends: np.ndarray, horizon: int) -> np.ndarray:
     pieces = [np.arange(s, e - horizon + 1, dtype=np.int64)
               for s, e in zip(starts, ends, strict=True) if e - s >= horizon]
     return np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.int64)
+
+
+def masked_window_starts(episode_ends: np.ndarray, mask: np.ndarray, horizon: int
+                         ) -> np.ndarray:
+    """:func:`window_starts` of the episodes whose ``mask`` (E,) is true (e.g. the training
+    or the held-out episodes of a split)."""
+    starts = window_starts(episode_ends, horizon)
+    ep = np.searchsorted(episode_ends, starts, side="right")
+    return starts[mask[ep]]
+
+
+def merge_episodes(episode_ends: np.ndarray, continues: np.ndarray) -> np.ndarray:
+    """The ends of the stretches of consecutive episodes that follow each other physically.
+
+    ``continues`` (E-1,) bool: episode e+1 starts where episode e ended (the cut between them
+    is only a bookkeeping one). Windows cut at the returned ends (:func:`window_starts`) may
+    span those cuts and never the others.
+    """
+    ends = np.asarray(episode_ends, dtype=np.int64)
+    cont = np.asarray(continues, dtype=bool).reshape(-1)
+    if len(cont) != max(len(ends) - 1, 0):
+        raise ValueError(f"continues needs {max(len(ends) - 1, 0)} values (one per cut), "
+                         f"got {len(cont)}")
+    if len(ends) == 0:
+        return ends
+    keep = np.concatenate([~cont, [True]])  # an episode's end stays a cut unless it continues
+    return ends[keep]
+
+
+def continuous_boundaries(positions: np.ndarray, episode_ends: np.ndarray,
+                          slack: float = 1.5) -> np.ndarray:
+    """(E-1,) bool: whether the position jump across each cut between episodes is at most
+    ``slack`` times the largest one-step move inside an episode (a reset to a fresh start
+    jumps across the scene; a chained episode moves one ordinary step)."""
+    pos = np.asarray(positions, dtype=np.float64)
+    ends = np.asarray(episode_ends, dtype=np.int64)
+    if len(ends) < 2:
+        return np.zeros(0, dtype=bool)
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=1)  # step[t]: row t -> t+1
+    cut = np.zeros(len(step), dtype=bool)
+    cut[ends[:-1] - 1] = True
+    inside = step[~cut]
+    if inside.size == 0:
+        return np.zeros(len(ends) - 1, dtype=bool)
+    return step[ends[:-1] - 1] <= slack * float(inside.max())
 
 
 class WindowSampler:

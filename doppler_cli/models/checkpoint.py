@@ -14,15 +14,20 @@ Format ``doppler.diffusion/1``, a dict of plain values and tensors::
 
 The training state for ``--resume`` is a separate file (see ``learn.train_diffusion``) written
 with the same helpers, so it is also safe to load with ``weights_only=True``.
+
+The critic (``doppler.critic/1``) and regressor (``doppler.regressor/1``) checkpoints share this
+layout and its generic helpers: :func:`checkpoint_payload` (the dict and its content hash),
+:func:`save_checkpoint`, :func:`rebuild_checkpoint` (format tag check, model rebuilt, one-line
+errors) and :func:`load_checkpoint` (``weights_only=True`` load, env check, metadata).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 
@@ -35,6 +40,7 @@ from .normalizer import LimitsNormalizer
 
 FORMAT = "doppler.diffusion/1"
 _UNHASHED = ("provenance", "content_hash")
+M = TypeVar("M", bound=torch.nn.Module)
 
 
 def content_hash(payload: Mapping[str, Any]) -> str:
@@ -67,6 +73,109 @@ def load_torch(path: str | os.PathLike[str], *, what: str = "checkpoint") -> dic
     return obj
 
 
+# -- any model's checkpoint ---------------------------------------------------------------------
+def checkpoint_payload(
+    fmt: str,
+    *,
+    config: Mapping[str, Any],
+    state_dict: Mapping[str, torch.Tensor],
+    normalizer: Mapping[str, Any],
+    env_id: str,
+    env_spec: Mapping[str, Any],
+    training: Mapping[str, Any],
+    provenance: Mapping[str, Any] | None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The checkpoint dict of format ``fmt`` with its content hash: ``format, config,
+    state_dict, normalizer, env_id, env_spec, *extra, training, content_hash[, provenance]``
+    (the key order the checkpoints have always had; provenance is not hashed)."""
+    payload: dict[str, Any] = {
+        "format": fmt,
+        "config": dict(config),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
+        "normalizer": normalizer,
+        "env_id": env_id,
+        "env_spec": dict(env_spec),
+        **dict(extra or {}),
+        "training": dict(training),
+    }
+    digest = content_hash(payload)
+    payload["content_hash"] = digest
+    if provenance is not None:
+        payload["provenance"] = {**provenance, "content_hash": digest}
+    return payload
+
+
+def save_checkpoint(path: str | os.PathLike[str], payload: Mapping[str, Any],
+                    *, force: bool = False) -> None:
+    """Write a :func:`checkpoint_payload` atomically (refuses an existing file unless
+    ``force``)."""
+    save_torch_atomic(path, payload, force=force)
+
+
+def build_model(payload: Mapping[str, Any], config_type: Any,
+                model_type: Callable[[Any, LimitsNormalizer], M],
+                weights_of: Callable[[M], torch.nn.Module] | None = None) -> M:
+    """``model_type(config_type.from_dict(config), normalizer)`` with the payload's weights
+    loaded into it (or into ``weights_of(model)``, e.g. the diffusion model's net): the
+    ``build`` of :func:`rebuild_checkpoint` for the usual layout."""
+    config = config_type.from_dict(dict(payload["config"]))
+    normalizer = LimitsNormalizer.from_state(dict(payload["normalizer"]))
+    model = model_type(config, normalizer)
+    (weights_of(model) if weights_of is not None else model).load_state_dict(
+        dict(payload["state_dict"]))
+    return model
+
+
+def rebuild_checkpoint(payload: Mapping[str, Any], *, fmt: str, what: str,
+                       build: Callable[[Mapping[str, Any]], M], where: str = "<checkpoint>"
+                       ) -> M:
+    """The model of a checkpoint dict (CPU, eval mode): InputError unless its format is
+    ``fmt``, or when ``build(payload)`` fails on missing or mis-shaped entries."""
+    if payload.get("format") != fmt:
+        raise InputError(f"not a {what} checkpoint (format {payload.get('format')!r}, "
+                         f"expected {fmt!r})", path=where)
+    try:
+        model = build(payload)
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"damaged {what} checkpoint ({detail[:200]})", path=where) from None
+    return model.eval()
+
+
+@dataclass(kw_only=True)
+class LoadedCheckpoint:
+    """What every loaded checkpoint carries beside its model (the ``Loaded*`` classes add
+    the model under their own name; keyword-only, as :func:`load_checkpoint`'s metadata is
+    passed)."""
+
+    env_id: str
+    env_spec: dict[str, Any]
+    training: dict[str, Any]
+    content_hash: str | None
+    path: Path
+
+
+def load_checkpoint(path: str | os.PathLike[str], *, fmt: str, what: str,
+                    build: Callable[[Mapping[str, Any]], M], env_id: str | None = None,
+                    env_noun: str = "checkpoint") -> tuple[M, dict[str, Any], dict[str, Any]]:
+    """Load (``torch.load(weights_only=True)``) and rebuild a checkpoint of format ``fmt``;
+    with ``env_id`` given refuse (InputError, exit 2) one for another env ("<env_noun> is for
+    env ..."). Returns ``(model on the CPU, the payload, the Loaded* metadata: env_id,
+    env_spec, training, content_hash, path)``."""
+    p = Path(path)
+    payload = load_torch(p, what=f"{what} checkpoint")
+    model = rebuild_checkpoint(payload, fmt=fmt, what=what, build=build, where=str(p))
+    ck_env = str(payload.get("env_id"))
+    if env_id is not None and ck_env != env_id:
+        raise InputError(f"{env_noun} is for env '{ck_env}', not '{env_id}'", path=str(p))
+    meta = {"env_id": ck_env, "env_spec": dict(payload.get("env_spec") or {}),
+            "training": dict(payload.get("training") or {}),
+            "content_hash": payload.get("content_hash"), "path": p}
+    return model, payload, meta
+
+
+# -- the diffusion model ------------------------------------------------------------------------
 def diffusion_payload(
     model: OptionDiffusion,
     *,
@@ -80,58 +189,34 @@ def diffusion_payload(
 
     ``state_dict`` overrides the net's weights (the trainer passes the EMA net's).
     """
-    weights = state_dict if state_dict is not None else model.net.state_dict()
-    payload: dict[str, Any] = {
-        "format": FORMAT,
-        "config": model.config.to_dict(),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in weights.items()},
-        "normalizer": model.normalizer.to_state(),
-        "env_id": env_id,
-        "env_spec": dict(env_spec),
-        "training": dict(training),
-    }
-    digest = content_hash(payload)
-    payload["content_hash"] = digest
-    if provenance is not None:
-        payload["provenance"] = {**provenance, "content_hash": digest}
-    return payload
+    return checkpoint_payload(
+        FORMAT, config=model.config.to_dict(),
+        state_dict=state_dict if state_dict is not None else model.net.state_dict(),
+        normalizer=model.normalizer.to_state(), env_id=env_id, env_spec=env_spec,
+        training=training, provenance=provenance)
 
 
-def save_diffusion(path: str | os.PathLike[str], payload: Mapping[str, Any],
-                   *, force: bool = False) -> None:
-    """Write a payload from :func:`diffusion_payload` atomically."""
-    save_torch_atomic(path, payload, force=force)
+# Kept by name: what the trainer and the tests call.
+save_diffusion = save_checkpoint
 
 
-@dataclass
-class LoadedDiffusion:
+@dataclass(kw_only=True)
+class LoadedDiffusion(LoadedCheckpoint):
     """A loaded checkpoint: the model (eval mode, on ``device``) and its metadata."""
 
     model: OptionDiffusion
-    env_id: str
-    env_spec: dict[str, Any]
-    training: dict[str, Any]
-    content_hash: str | None
-    path: Path
+
+
+def _build_diffusion(payload: Mapping[str, Any]) -> OptionDiffusion:
+    # The checkpoint holds the U-Net's weights (the schedule buffers are rebuilt).
+    return build_model(payload, DiffusionConfig, OptionDiffusion, lambda m: m.net)
 
 
 def model_from_payload(payload: Mapping[str, Any], *, where: str = "<checkpoint>"
                        ) -> OptionDiffusion:
     """Rebuild the model of a checkpoint dict (CPU, eval mode)."""
-    if payload.get("format") != FORMAT:
-        raise InputError(
-            f"not a diffusion checkpoint (format {payload.get('format')!r}, expected {FORMAT!r})",
-            path=where,
-        )
-    try:
-        config = DiffusionConfig.from_dict(dict(payload["config"]))
-        normalizer = LimitsNormalizer.from_state(dict(payload["normalizer"]))
-        model = OptionDiffusion(config, normalizer)
-        model.net.load_state_dict(dict(payload["state_dict"]))
-    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"damaged diffusion checkpoint ({detail[:200]})", path=where) from None
-    return model.eval()
+    return rebuild_checkpoint(payload, fmt=FORMAT, what="diffusion", build=_build_diffusion,
+                              where=where)
 
 
 def load_diffusion(
@@ -144,22 +229,11 @@ def load_diffusion(
 ) -> LoadedDiffusion:
     """Load a diffusion checkpoint; with ``env_id``/``obs_dim``/``act_dim`` given, refuse
     (InputError, exit 2) a checkpoint trained for another env or other sizes."""
-    p = Path(path)
-    payload = load_torch(p, what="diffusion checkpoint")
-    model = model_from_payload(payload, where=str(p))
-    ck_env = str(payload.get("env_id"))
-    if env_id is not None and ck_env != env_id:
-        raise InputError(f"checkpoint is for env '{ck_env}', not '{env_id}'", path=str(p))
-    cfg = model.config
+    model, _, meta = load_checkpoint(path, fmt=FORMAT, what="diffusion", build=_build_diffusion,
+                                     env_id=env_id)
+    cfg, where = model.config, str(meta["path"])
     if obs_dim is not None and cfg.obs_dim != obs_dim:
-        raise InputError(f"checkpoint has obs_dim {cfg.obs_dim}, expected {obs_dim}", path=str(p))
+        raise InputError(f"checkpoint has obs_dim {cfg.obs_dim}, expected {obs_dim}", path=where)
     if act_dim is not None and cfg.act_dim != act_dim:
-        raise InputError(f"checkpoint has act_dim {cfg.act_dim}, expected {act_dim}", path=str(p))
-    return LoadedDiffusion(
-        model=model.to(device),
-        env_id=ck_env,
-        env_spec=dict(payload.get("env_spec") or {}),
-        training=dict(payload.get("training") or {}),
-        content_hash=payload.get("content_hash"),
-        path=p,
-    )
+        raise InputError(f"checkpoint has act_dim {cfg.act_dim}, expected {act_dim}", path=where)
+    return LoadedDiffusion(model=model.to(device), **meta)

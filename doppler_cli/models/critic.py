@@ -42,17 +42,22 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from doppler_cli.errors import InputError
 from doppler_cli.ltl import OPERATOR_VOCABULARY, Formula, parse
 
-from .checkpoint import content_hash, load_torch, save_torch_atomic
+from .checkpoint import (
+    LoadedCheckpoint,
+    build_model,
+    checkpoint_payload,
+    load_checkpoint,
+    rebuild_checkpoint,
+    save_checkpoint,
+)
 from .normalizer import LimitsNormalizer
 from .rgcn import FormulaEncoder, FormulaGraphs, GraphTensors
 
@@ -320,72 +325,42 @@ def critic_payload(
         normalizer {"mins", "maxs"}, env_id, env_spec, training (steps, losses, the closure,
         diffusion checkpoint and dataset with their content hashes), provenance, content_hash
     """
-    payload: dict[str, Any] = {
-        "format": FORMAT,
-        "config": critic.config.to_dict(),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in critic.state_dict().items()},
-        "normalizer": critic.normalizer.to_state(),
-        "env_id": env_id,
-        "env_spec": dict(env_spec),
-        "training": dict(training),
-    }
-    digest = content_hash(payload)
-    payload["content_hash"] = digest
-    if provenance is not None:
-        payload["provenance"] = {**provenance, "content_hash": digest}
-    return payload
+    return checkpoint_payload(FORMAT, config=critic.config.to_dict(),
+                              state_dict=critic.state_dict(),
+                              normalizer=critic.normalizer.to_state(), env_id=env_id,
+                              env_spec=env_spec, training=training, provenance=provenance)
 
 
-def save_critic(path: str | os.PathLike[str], payload: Mapping[str, Any], *,
-                force: bool = False) -> None:
-    """Write a :func:`critic_payload` atomically (refuses an existing file unless ``force``)."""
-    save_torch_atomic(path, payload, force=force)
+# Kept by name: what the trainer and the tests call.
+save_critic = save_checkpoint
 
 
-@dataclass
-class LoadedCritic:
+@dataclass(kw_only=True)
+class LoadedCritic(LoadedCheckpoint):
     """A loaded critic checkpoint: the twin critic (eval mode) and its metadata."""
 
     critic: TwinCritic
-    env_id: str
-    env_spec: dict[str, Any]
-    training: dict[str, Any]
-    content_hash: str | None
-    path: Path
 
     @property
     def config(self) -> CriticConfig:
         return self.critic.config
 
 
+def _build_critic(payload: Mapping[str, Any]) -> TwinCritic:
+    return build_model(payload, CriticConfig, TwinCritic)
+
+
 def critic_from_payload(payload: Mapping[str, Any], *, where: str = "<checkpoint>"
                         ) -> TwinCritic:
     """Rebuild the twin critic of a checkpoint dict (CPU, eval mode)."""
-    if payload.get("format") != FORMAT:
-        raise InputError(f"not a critic checkpoint (format {payload.get('format')!r}, "
-                         f"expected {FORMAT!r})", path=where)
-    try:
-        config = CriticConfig.from_dict(dict(payload["config"]))
-        normalizer = LimitsNormalizer.from_state(dict(payload["normalizer"]))
-        critic = TwinCritic(config, normalizer)
-        critic.load_state_dict(dict(payload["state_dict"]))
-    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"damaged critic checkpoint ({detail[:200]})", path=where) from None
-    return critic.eval()
+    return rebuild_checkpoint(payload, fmt=FORMAT, what="critic", build=_build_critic,
+                              where=where)
 
 
 def load_critic(path: str | os.PathLike[str], *, device: str | torch.device = "cpu",
                 env_id: str | None = None) -> LoadedCritic:
     """Load a critic checkpoint (``torch.load(weights_only=True)``); with ``env_id`` given,
     refuse (InputError, exit 2) a critic trained for another env."""
-    p = Path(path)
-    payload = load_torch(p, what="critic checkpoint")
-    critic = critic_from_payload(payload, where=str(p))
-    ck_env = str(payload.get("env_id"))
-    if env_id is not None and ck_env != env_id:
-        raise InputError(f"critic is for env '{ck_env}', not '{env_id}'", path=str(p))
-    return LoadedCritic(critic=critic.to(device), env_id=ck_env,
-                        env_spec=dict(payload.get("env_spec") or {}),
-                        training=dict(payload.get("training") or {}),
-                        content_hash=payload.get("content_hash"), path=p)
+    critic, _, meta = load_checkpoint(path, fmt=FORMAT, what="critic", build=_build_critic,
+                                      env_id=env_id, env_noun="critic")
+    return LoadedCritic(critic=critic.to(device), **meta)

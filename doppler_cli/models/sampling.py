@@ -16,6 +16,22 @@ default, as in the reference), and any step with ``zeta_i = 0`` skips autograd e
 ``zeta = 0`` reproduces i.i.d. sampling bit for bit with the same generator. Diversity guidance
 is the guide :func:`logdet_diversity`; Q-guidance and the LTLDoG baselines pass their own.
 
+``n_guide_steps = K >= 1`` switches to the update of Diffuser's guided sampler
+(``n_step_guided_p_sample``; LTLDoG-R's reference runs it with K = 10): before the reverse
+step, K times
+
+    x_i <- inpaint(x_i + zeta_i * grad_{x_i} sum(objective(x0_hat(x_i))))
+
+and the reverse step then starts from the updated ``x_i`` (its own ``x0_hat``, no gradient).
+``ps_steps = K >= 1`` is LTLDoG-S's posterior-sampling update instead (the reference's
+``n_step_ps_p_sample``, its ``n_guide_steps`` = 10): the reverse step is taken unguided, and a
+sample whose objective at ``x0_hat(x_{i-1})`` is not above ``ps_threshold`` (the LTL score's
+0: satisfied) gets ``zeta_i * grad_{x_i} objective`` (computed once, at x_i) added to
+``x_{i-1}`` up to K times, stopping as soon as it is above; a batch already above skips the
+gradient. ``scale_by_variance`` multiplies ``zeta_i`` by the posterior variance of step i
+(Diffuser's ``scale_grad_by_std``), in any mode. The defaults (K = 0, no scaling) are Algorithm 2's
+update above, unchanged.
+
 Diversity objective (Algorithm 2, lines 6-7): ``log det(L + eps I)`` with L the cosine Gram
 matrix of the M estimates' positions. Positions are taken relative to the (shared, inpainted)
 start and flattened over steps 1..H-1 (``relative=False`` uses them as they are): all M options
@@ -30,6 +46,7 @@ is zeroed, and ``max_grad_norm`` optionally clips each sample's step.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Iterator, Sequence
 
 import torch
@@ -122,6 +139,28 @@ def _onednn(enabled: bool) -> Iterator[None]:
         torch.backends.mkldnn.enabled = old
 
 
+def _view(x: Tensor, b: int, m: int) -> Tensor:
+    """Channels layout (B*M, D, H) -> the guide's (B, M, H, D) view."""
+    return x.view(b, m, x.shape[1], x.shape[2]).transpose(2, 3)
+
+
+def _per_sample(objective: Tensor, b: int, m: int) -> Tensor:
+    """A guide's (B, M) or per-batch (B,) objective as one value per sample (B*M,)."""
+    if objective.ndim == 1:
+        objective = objective[:, None].expand(b, m)
+    return objective.reshape(b * m)
+
+
+def _clean_grad(grad: Tensor, max_grad_norm: float | None) -> Tensor:
+    """A guidance gradient with non-finite entries zeroed and, optionally, each sample's norm
+    clipped to ``max_grad_norm``."""
+    grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+    if max_grad_norm is not None:
+        norms = grad.flatten(1).norm(dim=1).clamp_min(1e-12).view(-1, 1, 1)
+        grad = grad * (max_grad_norm / norms).clamp(max=1.0)
+    return grad
+
+
 def _step_features(model: OptionDiffusion, device: torch.device) -> list[list[Tensor]]:
     """Time biases of every block at every step, as views (1, C, 1) indexed [step][block]."""
     t = torch.arange(model.n_steps, device=device)
@@ -141,11 +180,20 @@ def sample(
     generator: torch.Generator | None = None,
     normalized: bool = False,
     callback: Callable[[int, Tensor, Tensor], None] | None = None,
+    n_guide_steps: int = 0,
+    scale_by_variance: bool = False,
+    ps_steps: int = 0,
+    ps_threshold: float = 0.0,
 ) -> Tensor:
     """M options for each start obs (B, obs_dim) (data units) -> (B, M, H, D).
 
     Without ``guide`` (or with all-zero ``zeta``) this is i.i.d. DDPM sampling under
     ``torch.inference_mode``; with one it is guided batch sampling (module docstring).
+    ``n_guide_steps`` >= 1 applies the guide K times to ``x_i`` before each reverse step
+    (Diffuser; LTLDoG-R) instead of once after it; ``ps_steps`` >= 1 is LTLDoG-S's
+    posterior-sampling update (up to K additions after an unguided reverse step, per sample
+    until its objective exceeds ``ps_threshold``); ``scale_by_variance`` scales ``zeta_i`` by
+    the step's posterior variance.
     ``generator`` (on the model's device) makes the draw reproducible; ``normalized``
     returns [-1, 1] units instead of data units. ``callback(i, x_i, x0_hat)`` sees every
     reverse step's input and estimate (normalized, channels layout (B*M, D, H); for
@@ -156,10 +204,19 @@ def sample(
                          f"got {tuple(start_obs.shape)}")
     if m < 1:
         raise ValueError("m must be >= 1")
+    if n_guide_steps < 0 or ps_steps < 0:
+        raise ValueError(f"n_guide_steps and ps_steps must be >= 0, got {n_guide_steps} and "
+                         f"{ps_steps}")
+    if n_guide_steps and ps_steps:
+        raise ValueError("n_guide_steps and ps_steps are two guidance schemes: give one")
     cfg = model.config
     n_steps = model.n_steps
     device = model.mask.device
     zetas = zeta_schedule(zeta, n_steps, off_last) if guide is not None else [0.0] * n_steps
+    if scale_by_variance:
+        # Diffuser's model_var: exp of the clipped posterior log-variance (step 1's at t = 0)
+        var = model.schedule.posterior_log_variance_clipped
+        zetas = [z * math.exp(float(var[i])) if z != 0.0 else 0.0 for i, z in enumerate(zetas)]
     guided = any(z != 0.0 for z in zetas)
     b = start_obs.shape[0]
     n = b * m
@@ -174,9 +231,60 @@ def sample(
         feats = _step_features(model, device)
         x = model.inpaint(torch.randn(shape, generator=generator, device=device), cond)
         x0 = x
+        cached: Tensor | None = None  # x0_hat of x at step i, when ps steps computed it
         for i in reversed(range(n_steps)):
             z = zetas[i]
+            known, cached = cached, None
             if z == 0.0:
+                x0 = known if known is not None else model.predict_x0(x, cond, feats=feats[i])
+                grad = None
+            elif ps_steps:
+                # LTLDoG-S (its n_step_ps_p_sample): an unguided reverse step; then the samples
+                # whose estimate at x_{i-1} is not above ps_threshold get zeta_i * grad_{x_i}
+                # (computed once) added, up to K times, each stopping once it is above.
+                assert guide is not None
+                x0 = known if known is not None else model.predict_x0(x, cond, feats=feats[i])
+                if callback is not None:
+                    callback(i, x, x0)
+                if i == 0:
+                    break
+                nxt = coef1[i] * x0 + coef2[i] * x
+                nxt.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
+                nxt = model.inpaint(nxt, cond)
+                # judged at step i-1, where x_{i-1} is denoised next (the reference reuses
+                # step i's time embedding for this check)
+                est = model.predict_x0(nxt, cond, feats=feats[i - 1])
+                need = _per_sample(guide(_view(est, b, m), i - 1), b, m) <= ps_threshold
+                if bool(need.any()):
+                    x_req = x.detach().requires_grad_(True)
+                    with torch.enable_grad():
+                        e0 = model.predict_x0(x_req, cond, feats=feats[i])
+                        (g,) = torch.autograd.grad(guide(_view(e0, b, m), i).sum(), x_req)
+                    step = z * _clean_grad(g, max_grad_norm)
+                    for _ in range(ps_steps):
+                        nxt = torch.where(need.view(n, 1, 1), model.inpaint(nxt + step, cond),
+                                          nxt)
+                        est = model.predict_x0(nxt, cond, feats=feats[i - 1])
+                        y = _per_sample(guide(_view(est, b, m), i - 1), b, m)
+                        need = need & (y <= ps_threshold)
+                        if not bool(need.any()):
+                            break
+                cached = est  # the next step's x0_hat: x_{i-1} denoised at step i-1
+                x = nxt
+                continue
+            elif n_guide_steps:
+                # Diffuser's n_step_guided_p_sample: move x_i up the objective's gradient
+                # (through the denoiser's x0_hat) K times, then denoise from where it landed.
+                assert guide is not None
+                for _ in range(n_guide_steps):
+                    x_req = x.detach().requires_grad_(True)
+                    with torch.enable_grad():
+                        x0 = model.predict_x0(x_req, cond, feats=feats[i])
+                        view = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
+                        objective = guide(view, i)
+                        (g,) = torch.autograd.grad(objective.sum(), x_req)
+                    g = _clean_grad(g, max_grad_norm)
+                    x = model.inpaint(x.detach() + z * g, cond)
                 x0 = model.predict_x0(x, cond, feats=feats[i])
                 grad = None
             else:
@@ -195,11 +303,7 @@ def sample(
             x = coef1[i] * x0 + coef2[i] * x
             x.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
             if grad is not None:
-                grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
-                if max_grad_norm is not None:
-                    norms = grad.flatten(1).norm(dim=1).clamp_min(1e-12).view(-1, 1, 1)
-                    grad = grad * (max_grad_norm / norms).clamp(max=1.0)
-                x.add_(grad, alpha=z)
+                x.add_(_clean_grad(grad, max_grad_norm), alpha=z)
             x = model.inpaint(x, cond)
         out = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
         if not normalized:

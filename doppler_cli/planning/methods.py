@@ -78,6 +78,10 @@ def _load_critic(path: Path, device: str, env_id: str | None) -> Any:
 MODEL_ROLES: dict[str, ModelFile] = {
     "diffusion": ModelFile("diffusion.pt", _load_diffusion),
     "critic": ModelFile("critic.pt", _load_critic),
+    # long-horizon diffusion model of the open-loop baselines (Diffuser, LTLDoG)
+    "plan": ModelFile("plan.pt", _load_diffusion),
+    # observation-conditioned action-chunk model of the Diffusion Policy baseline
+    "policy": ModelFile("policy.pt", _load_diffusion),
 }
 
 
@@ -155,6 +159,15 @@ def load_models(run_dir: str | os.PathLike[str] | None, roles: Sequence[str], *,
 
 
 def _check_compatible(loaded: Mapping[str, Any]) -> None:
+    # A model trained on another (e.g. the regressor on its plan model) names that model's
+    # content hash; refuse a run folder that pairs it with a different one.
+    for role, model in loaded.items():
+        needs = getattr(model, "trained_with", None)
+        for other, want in (needs() if callable(needs) else needs or {}).items():
+            have = loaded[other].content_hash if other in loaded else None
+            if want and have and want != have:
+                raise InputError(f"{role} model was trained for {other} model {want}, not "
+                                 f"for {have}", path=str(model.path))
     if "diffusion" in loaded and "critic" in loaded:
         d, c = loaded["diffusion"], loaded["critic"]
         dc, cc = d.model.config, c.config
@@ -296,3 +309,7 @@ def get_method(name: str) -> Method:
 
 register(DopplerMethod())
 register(DopplerIIDMethod())
+
+# The baselines register themselves on import (after the registry exists, so the import sits
+# here); their modules import torch only when a method runs.
+from doppler_cli.planning import baselines as _baselines  # noqa: E402,F401

@@ -12,6 +12,12 @@ inside a region: that would decide the task by the perturbation itself, not by t
 Everything is drawn from the episode's own generator (:func:`perturb_rng`, keyed by the rollout
 seed and the episode key), so the same seed perturbs the same episode the same way whatever the
 batch, shard or resume. Each move is recorded as a :class:`PerturbEvent`.
+
+PushT carries the block, not the labelled agent (the env's ``teleport_dims`` names the obs
+dims a teleport moves, default the region spec's position dims): the regions are the agent's,
+so "near an avoided region" and "never inside a region" do not apply to the block; it goes to
+a uniform free pose (DP's reset range, clear of the agent and the walls, its angle kept), which
+undoes the push made so far. Its events record the block's (x, y) before and after.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from doppler_cli.envs.base import Env
 from doppler_cli.envs.regions import Region
 from doppler_cli.ltl import FALSE, Formula, progress
 
-__all__ = ["PerturbConfig", "PerturbEvent", "avoided", "perturb", "perturb_rng", "schedule"]
+__all__ = ["PerturbConfig", "PerturbEvent", "avoided", "moved_dims", "perturb", "perturb_rng",
+           "schedule"]
 
 _TAG = 0x4B1D
 _TRIES = 200
@@ -123,8 +130,10 @@ def perturb(env: Env, obs: np.ndarray, formula: Formula, config: PerturbConfig,
     docstring); returns the new obs and the event."""
     spec = env.region_spec
     state0 = env.get_sim_state()
-    source = tuple(float(obs[d]) for d in spec.position_dims)
-    targets = avoided(formula, spec.propositions)
+    dims = moved_dims(env)
+    labelled = dims == tuple(spec.position_dims)  # the teleport moves what is labelled
+    source = tuple(float(obs[d]) for d in dims)
+    targets = avoided(formula, spec.propositions) if labelled else []
     near: str | None = None
     if targets and rng.random() < config.near:
         name = targets[int(rng.integers(len(targets)))]
@@ -136,29 +145,36 @@ def perturb(env: Env, obs: np.ndarray, formula: Formula, config: PerturbConfig,
             new = _try_teleport(env, cand)
             if new is not None:
                 near = name
-                return new, _event(step, source, new, spec.position_dims, near, formula)
+                return new, _event(step, source, new, dims, near, formula)
     for _ in range(_TRIES):
-        new = _try_teleport(env, env.sample_free_position(rng))
+        new = _try_teleport(env, env.sample_free_position(rng), check_labels=labelled)
         if new is not None:
-            return new, _event(step, source, new, spec.position_dims, None, formula)
+            return new, _event(step, source, new, dims, None, formula)
     # No free pose outside the regions (cannot happen in the shipped scenes): stay put.
     back = env.set_sim_state(state0)
-    return back, _event(step, source, back, spec.position_dims, None, formula)
+    return back, _event(step, source, back, dims, None, formula)
 
 
-def _try_teleport(env: Env, position: np.ndarray) -> np.ndarray | None:
-    """Teleport if the pose is free and outside every region; None (env unchanged in the
-    sense that the caller tries again) otherwise."""
+def moved_dims(env: Env) -> tuple[int, ...]:
+    """The obs dims a teleport moves: ``env.teleport_dims`` (PushT: the block's x, y), else
+    the region spec's position dims (the robot)."""
+    return tuple(int(d) for d in getattr(env, "teleport_dims", env.region_spec.position_dims))
+
+
+def _try_teleport(env: Env, position: np.ndarray, check_labels: bool = True
+                  ) -> np.ndarray | None:
+    """Teleport if the pose is free and (``check_labels``) outside every region; None (env
+    unchanged in the sense that the caller tries again) otherwise."""
     try:
         obs = env.teleport(position)
     except ValueError:
         return None
-    if env.label(obs[None])[0].any():
+    if check_labels and env.label(obs[None])[0].any():
         return None
     return obs
 
 
-def _event(step: int, source: tuple[float, ...], obs: np.ndarray, dims: tuple[int, int],
+def _event(step: int, source: tuple[float, ...], obs: np.ndarray, dims: tuple[int, ...],
            near: str | None, formula: Formula) -> PerturbEvent:
     target = tuple(float(obs[d]) for d in dims)
     return PerturbEvent(step=step, source=source, target=target, near=near, formula=str(formula))

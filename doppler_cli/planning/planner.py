@@ -7,6 +7,11 @@ option) and at once after a perturbation, and stops when φ becomes ``true`` or 
 the step limit (default: the paper's 50 options x k steps). An episode still open at the limit
 is judged by ``verdict(φ, final=True)`` (pending Until obligations fail).
 
+An open-loop method (``Method.open_loop``: Diffuser, LTLDoG) decides once per episode: its
+plan is executed row by row to its end, where the episode stops and is judged, and it is NOT
+replaced after a perturbation (the tracking controller heads back to the plan's next state
+from wherever the robot was carried): plan once, as the paper runs these baselines.
+
 Two worlds, one loop:
 
 * ``mode="planning"``: no simulator. The next state is the option's own predicted next state,
@@ -153,6 +158,19 @@ def end_state(formula: Formula) -> str:
     return {"satisfied": "true", "violated": "false"}.get(v, "open")
 
 
+def _stops(phi: Formula, obs: np.ndarray, env: Env) -> bool:
+    """Whether an episode ends at ``phi`` in ``obs``: at ``false``; at ``true`` unless the env's
+    task also wants a manipulation finished (an env with ``task_reward``, PushT: the episode
+    runs on with φ = true until the push's reward is 1, as the critic is trained,
+    ``learn.transitions``)."""
+    if not phi.is_const:
+        return False
+    task_reward = getattr(env, "task_reward", None)
+    if verdict(phi) == "violated" or task_reward is None:
+        return True
+    return bool(np.asarray(task_reward(np.asarray(obs)[None]))[0] >= 1.0)
+
+
 def _stable_key(text: str) -> int:
     return zlib.crc32(text.encode("utf-8"))
 
@@ -252,7 +270,7 @@ def run_chunk(
             if pert is not None else []
         ep = _Live(spec, np.asarray(obs, np.float64), sim, lab, progress(spec.formula,
                    sigma(lab)), rng, steps)
-        ep.done = ep.phi.is_const
+        ep.done = _stops(ep.phi, ep.obs, label_env)
         live.append(ep)
 
     t = 0
@@ -286,7 +304,8 @@ def run_chunk(
                 ep.events.append(event)
                 ep.perturbed.append(len(ep.actions))
                 action = np.zeros(act_dim)
-                ep.plan = None  # replan at once from where the robot now is
+                if not method.open_loop:
+                    ep.plan = None  # replan at once from where the robot now is
             else:
                 assert ep.plan is not None
                 if ep.cursor + 1 >= len(ep.plan):
@@ -328,7 +347,7 @@ def run_chunk(
             ep.phi = progress(ep.phi, sigma(lab))
             if t == config.episode_limit:
                 ep.phi_limit = ep.phi
-            if ep.phi.is_const or t >= config.max_steps:
+            if _stops(ep.phi, ep.obs, label_env) or t >= config.max_steps:
                 ep.done = True
     return [_finish(ep, act_dim, config.episode_limit) for ep in live]
 

@@ -29,6 +29,7 @@ Anyone can recheck a verdict: progress the formula on ``labels`` from row 0.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -93,7 +94,9 @@ def plan_record(result: EpisodeResult, *, env_id: str, method: str, models: Mapp
         "steps_limit": result.steps_limit,
         "replans": result.replans,
         "decision_steps": result.decision_steps,
-        "scores": [round(s, 6) for s in result.scores],
+        # null, not NaN, where a method has no score (diffuser): strict JSON readers (jq)
+        # refuse NaN.
+        "scores": [round(s, 6) if math.isfinite(s) else None for s in result.scores],
     }
 
 

@@ -12,6 +12,18 @@ Arrays (one row per state; an episode of n steps has n + 1 rows, s_0..s_n)::
     meta/seed                                                    (E,) int64
     meta/plan_verdict, meta/plan_end, meta/plan_verdict_limit    (E,) text ("" without a plan)
     meta/plan_steps                                              (E,) int64 (-1 without)
+    meta/score, meta/plan_score                                  (E,) f64 (NaN without)
+    meta/score_step                                              (E,) int64 (-1 without)
+    data/task_reward (T,) f64    only for envs with a task reward (PushT)
+
+**Score** (DESIGN §5, PushT): an episode's score is the max over its rows s_0..s_n of the
+env's task reward R(s) = clip(coverage / 0.95, 0, 1), coverage = area(goal T ∩ block T) /
+area(goal T) of the block pose in ``data/obs`` (block x, y, angle = columns 2..4; the goal
+pose and threshold are in the ``env_spec`` attr). ``data/task_reward`` holds R of every row
+and ``meta/score_step`` the first row reaching the max, so the score can be rechecked from the
+block poses alone. ``meta/plan_score`` is the same max over the plan record's ``states`` (the
+planning mode's imagined episode). Envs without a task reward (Maze2d, quadruped) store NaN
+and -1 and no ``data/task_reward``.
 
 Root attrs: env_id, env_spec, propositions, regions, method, settings, planner, models,
 rollout (seed, perturb, control noise), perturbation_events, provenance. ``doppler report``
@@ -45,13 +57,54 @@ __all__ = ["ChunkStore", "results_arrays", "summary_line"]
 _TEXT = ("task", "formula", "split", "final_formula", "verdict", "end", "verdict_limit",
          "end_limit", "plan_verdict", "plan_end", "plan_verdict_limit")
 _INTS = ("steps", "steps_limit", "replans", "perturbations", "start_index", "seed",
-         "plan_steps")
+         "plan_steps", "score_step")
+_FLOATS = ("score", "plan_score")
 
 
-def episode_meta(result: EpisodeResult, record: PlanRecord) -> dict[str, Any]:
-    """The per-episode values of one result (the ``meta/*`` rows)."""
+def task_reward_fn(env_id: str) -> Any:
+    """The env's vectorized task reward R(obs), or None (Maze2d, quadruped)."""
+    # The table of envs with a task reward lives with the critic's combined reward, so the
+    # score and the training reward cannot disagree about which envs have one.
+    from doppler_cli.learn.transitions import env_task_reward
+
+    return env_task_reward(env_id)
+
+
+def episode_score(rewards: np.ndarray | None) -> tuple[float, int]:
+    """(max R over the rows, first row reaching it), (NaN, -1) without a task reward."""
+    if rewards is None or len(rewards) == 0:
+        return float("nan"), -1
+    r = np.asarray(rewards, dtype=np.float64)
+    return float(r.max()), int(np.argmax(r))
+
+
+def _task_rewards(result: EpisodeResult, record: PlanRecord) -> np.ndarray | None:
+    fn = task_reward_fn(record.env)
+    return None if fn is None else np.asarray(fn(np.asarray(result.obs, np.float64)),
+                                              np.float64)
+
+
+def _plan_score(record: PlanRecord) -> float:
+    fn = task_reward_fn(record.env)
+    states = record.raw.get("states")
+    if fn is None or not states:
+        return float("nan")
+    try:
+        obs = np.asarray(states, dtype=np.float64)
+        return float(np.max(fn(obs)))
+    except ValueError as exc:  # a record whose states are not this env's observations
+        raise InputError(f"plan record {record.key}: states: {exc}") from None
+
+
+def episode_meta(result: EpisodeResult, record: PlanRecord,
+                 rewards: np.ndarray | None = None) -> dict[str, Any]:
+    """The per-episode values of one result (the ``meta/*`` rows); ``rewards`` are the rows'
+    task rewards when already computed."""
     raw = record.raw
     plan_steps = raw.get("steps")
+    if rewards is None:
+        rewards = _task_rewards(result, record)
+    score, score_step = episode_score(rewards)
     return {
         "task": record.task, "formula": str(record.formula), "split": record.split,
         "final_formula": result.final_formula, "verdict": result.verdict, "end": result.end,
@@ -62,6 +115,7 @@ def episode_meta(result: EpisodeResult, record: PlanRecord) -> dict[str, Any]:
         "perturbations": len(result.perturbations), "start_index": record.start_index,
         "seed": result.spec.seed,
         "plan_steps": int(plan_steps) if isinstance(plan_steps, int) else -1,
+        "score": score, "score_step": score_step, "plan_score": _plan_score(record),
     }
 
 
@@ -74,6 +128,7 @@ def summary_line(result: EpisodeResult, record: PlanRecord) -> dict[str, Any]:
         "steps": meta["steps"], "verdict_limit": meta["verdict_limit"],
         "replans": meta["replans"], "perturbations": meta["perturbations"],
         "plan_verdict": meta["plan_verdict"] or None, "seed": meta["seed"],
+        **({"score": round(meta["score"], 6)} if np.isfinite(meta["score"]) else {}),
     }
 
 
@@ -93,11 +148,17 @@ def results_arrays(results: Sequence[EpisodeResult], records: Sequence[PlanRecor
         "data/perturbed": np.concatenate([r.perturbed for r in results]).astype(np.uint8),
         "meta/episode_ends": np.cumsum(lengths).astype(np.int64),
     }
-    metas = [episode_meta(r, rec) for r, rec in zip(results, records, strict=True)]
+    rewards = [_task_rewards(r, rec) for r, rec in zip(results, records, strict=True)]
+    metas = [episode_meta(r, rec, rw) for r, rec, rw in zip(results, records, rewards,
+                                                             strict=True)]
     for name in _TEXT:
         arrays[f"meta/{name}"] = np.array([m[name] for m in metas], dtype=str)
     for name in _INTS:
         arrays[f"meta/{name}"] = np.array([m[name] for m in metas], dtype=np.int64)
+    for name in _FLOATS:
+        arrays[f"meta/{name}"] = np.array([m[name] for m in metas], dtype=np.float64)
+    if all(rw is not None for rw in rewards):
+        arrays["data/task_reward"] = np.concatenate(rewards).astype(np.float64)  # type: ignore[arg-type]
     return arrays
 
 

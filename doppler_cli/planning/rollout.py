@@ -12,19 +12,20 @@ one. The results are written atomically at the end (:mod:`.results`).
 from __future__ import annotations
 
 import signal
-import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from doppler_cli.errors import DopplerError, InputError
+from doppler_cli.learn.run import StopSignals
 
 from .methods import Method, Models, get_method, load_models
 from .perturb import PerturbConfig
 from .planner import EpisodeResult, EpisodeSpec, PlannerConfig, run_episodes
 from .records import PlanRecord
 
+# StopSignals is the trainers' (learn.run), here checked between chunks instead of steps.
 __all__ = ["RolloutInterrupted", "RolloutSetup", "StopSignals", "check_consistent",
            "fingerprint", "planner_config", "run_rollout", "setup_from_record"]
 
@@ -40,29 +41,6 @@ class RolloutInterrupted(DopplerError):
         super().__init__(f"{signal.Signals(signum).name}: {chunks} chunk(s) of episodes saved "
                          f"in {where} (continue with --resume)")
         self.exit_code = 128 + int(signum)
-
-
-class StopSignals:
-    """Turn SIGTERM/SIGINT into a flag checked between chunks (a second SIGINT stops now)."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGTERM, signal.SIGINT):
-                self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
 
 
 @dataclass

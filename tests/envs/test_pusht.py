@@ -368,3 +368,29 @@ def test_registry_builds_pusht():
     assert isinstance(env, PushTEnv) and env.obs_dim == 5 and env.act_dim == 2
     assert env.max_episode_steps == 300
     assert registry.make_collector("pusht", mix=0.5).settings()["mix"] == 0.5
+
+
+def test_perturbation_carries_the_block_even_with_the_agent_in_a_region():
+    """``rollout --perturb`` on PushT moves the block (``teleport_dims``) to a free pose and
+    records the block's positions; the agent, here inside p0, stays where it is."""
+    from doppler_cli.envs.pusht import PushTEnv
+    from doppler_cli.ltl import parse
+    from doppler_cli.planning.perturb import PerturbConfig, moved_dims, perturb
+
+    env = PushTEnv()
+    env.reset(options={"state": [260.0, 255.0, 150.0, 120.0, 1.0]})  # agent inside p0
+    obs = env._obs()
+    assert env.label(obs[None])[0, 0] == 1 and moved_dims(env) == (2, 3)
+    runs = []
+    for _ in range(2):
+        env.reset(options={"state": [260.0, 255.0, 150.0, 120.0, 1.0]})
+        new, event = perturb(env, obs, parse("~p1 U p2", ["p0", "p1", "p2", "p3"]),
+                             PerturbConfig(near=1.0), np.random.default_rng(7), 5)
+        runs.append((new, event))
+    new, event = runs[0]
+    np.testing.assert_array_equal(new[:2], obs[:2])  # the agent did not move
+    assert not np.allclose(new[2:4], obs[2:4])  # the block did
+    assert new[4] == pytest.approx(obs[4])  # at its angle
+    assert event.source == (150.0, 120.0) and event.target == tuple(new[2:4])
+    assert event.near is None  # the regions are the agent's: no "near" for the block
+    np.testing.assert_array_equal(runs[1][0], new)  # seeded

@@ -210,3 +210,144 @@ def test_episode_video_frames_have_one_size_and_the_mp4_plays(tmp_path):
         assert n == 31 and read_video_info(tmp_path / "e.mp4")[0] == 31
     finally:
         env.close()
+
+
+# -- PushT score (Table II) and the quadruped's Table III ---------------------------------------
+def _pusht_reward(pose):
+    """The definition, independently of the vectorized code: clip(coverage / 0.95, 0, 1) by
+    the scalar polygon clipper on the block pose."""
+    from doppler_cli.envs import pusht_geometry as geom
+    from doppler_cli.envs.pusht import GOAL_POSE
+
+    return min(max(geom.coverage(tuple(float(v) for v in pose), GOAL_POSE) / 0.95, 0.0), 1.0)
+
+
+def _pusht_episode(rng, n):
+    """An episode of PushT obs rows whose block drifts toward the goal and back."""
+    from doppler_cli.envs.pusht import GOAL_POSE
+
+    g = np.array(GOAL_POSE)
+    off = np.abs(np.sin(np.linspace(0, 3, n + 1)))[:, None] * rng.uniform(10, 60, size=3) \
+        * np.array([1.0, 1.0, 0.02])
+    poses = g + off
+    agent = rng.uniform(40, 100, size=(n + 1, 2))
+    return np.concatenate([agent, poses], axis=1)
+
+
+def test_score_is_the_max_clipped_coverage_of_the_episode():
+    from doppler_cli.ltl import parse as ltl_parse
+    from doppler_cli.planning.planner import EpisodeResult, EpisodeSpec
+    from doppler_cli.planning.records import PlanRecord
+    from doppler_cli.planning.results import results_arrays, summary_line
+
+    rng = np.random.default_rng(0)
+    results, records = [], []
+    for j, n in enumerate((12, 20)):
+        obs = _pusht_episode(rng, n).astype(np.float32)
+        spec = EpisodeSpec(key=f"t:1#{j}", task="t:1", formula=ltl_parse("F p0"),
+                           start=np.zeros(10), seed=0)
+        results.append(EpisodeResult(
+            spec=spec, obs=obs, action=np.zeros((n + 1, 2), np.float32),
+            labels=np.zeros((n + 1, 4), np.uint8), perturbed=np.zeros(n + 1, np.uint8),
+            sim_state=np.zeros((n + 1, 10)), end="open", verdict="violated", steps=n,
+            final_formula="F p0", end_limit="open", verdict_limit="violated", steps_limit=n,
+            decision_steps=[0], scores=[0.0], perturbations=[]))
+        plan_states = _pusht_episode(rng, 8)
+        records.append(PlanRecord(
+            task="t:1", split="train", formula=spec.formula, start_index=j, env="pusht",
+            start=np.zeros(10), seed=0, method="doppler", settings={}, planner={}, models={},
+            verdict="violated", end="open", steps=8, verdict_limit="violated",
+            raw={"states": plan_states.tolist(), "steps": 8, "verdict": "violated"}))
+    arrays = results_arrays(results, records)
+    ends = arrays["meta/episode_ends"]
+    for i, (res, rec) in enumerate(zip(results, records, strict=True)):
+        want = [_pusht_reward(row[2:5]) for row in res.obs.astype(np.float64)]
+        assert arrays["meta/score"][i] == pytest.approx(max(want), abs=1e-9)
+        assert arrays["meta/score_step"][i] == int(np.argmax(want))
+        lo = 0 if i == 0 else int(ends[i - 1])
+        np.testing.assert_allclose(arrays["data/task_reward"][lo:int(ends[i])], want,
+                                   atol=1e-9)
+        plan_want = max(_pusht_reward(row[2:5]) for row in rec.raw["states"])
+        assert arrays["meta/plan_score"][i] == pytest.approx(plan_want, abs=1e-9)
+        assert summary_line(res, rec)["score"] == pytest.approx(max(want), abs=1e-6)
+    assert 0.0 < arrays["meta/score"].max() <= 1.0
+
+
+def test_envs_without_a_task_reward_have_no_score():
+    from doppler_cli.planning.results import episode_score, task_reward_fn
+
+    assert task_reward_fn("maze2d-medium") is None
+    score, step = episode_score(None)
+    assert np.isnan(score) and step == -1
+
+
+def _fake_env_results(path, env_id, method, seed, episodes, scores=None, perturb=False):
+    """Hand-made results of another env: rewrite the Maze2d fake's env and add scores."""
+    from doppler_cli.artifacts import open_dataset
+
+    tmp = path.with_name(path.name + ".base.zarr")
+    fake_results(tmp, method, seed, episodes, perturb=perturb)
+    with open_dataset(tmp) as ds:
+        arrays = {n: np.array(ds[n]) for n in ds.arrays}
+        attrs = dict(ds.attrs)
+    attrs["env_id"] = env_id
+    attrs.pop("content_hash", None)
+    attrs.pop("provenance", None)
+    if scores is not None:
+        arrays["meta/score"] = np.asarray(scores, np.float64)
+        arrays["meta/plan_score"] = np.full(len(scores), np.nan)
+    write_dataset(path, arrays, attrs)
+    return path
+
+
+def test_table_two_rows_method_by_ltl_set_with_score(tmp_path):
+    eps = [("a:1#0", "train", S, "true", 10, S, "true", 9),
+           ("b:2#0", "train", V, "false", 10, S, "true", 9),
+           ("c:3#0", "test", S, "true", 10, S, "true", 9)]
+    paths = [
+        _fake_env_results(tmp_path / "d0.zarr", "pusht", "doppler", 0, eps, [0.2, 0.4, 0.9]),
+        _fake_env_results(tmp_path / "d1.zarr", "pusht", "doppler", 1, eps, [0.6, 0.4, 0.5]),
+        _fake_env_results(tmp_path / "p0.zarr", "pusht", "diffusion-policy", 0, eps,
+                          [0.1, 0.1, 0.3]),
+    ]
+    report = build_report(group_metrics(load_results(paths)), paper=True)
+    (t2,) = [t for t in report.tables if "Table II layout" in t.title]
+    assert t2.columns[:4] == ["Method", "LTL set", "Satisf. rate (%)", "Score"]
+    rows = {(r[0], r[1]): r for r in t2.rows}
+    # doppler train: sat 50% both seeds; score per seed mean(0.2, 0.4) = 0.3, mean(0.6, 0.4)
+    # = 0.5 -> 0.400 ± 0.100
+    assert rows[("doppler", "Training")][2:4] == ["50.0 ± 0.0", "0.400 ± 0.100"]
+    assert rows[("doppler", "Test")][2:4] == ["100.0 ± 0.0", "0.700 ± 0.200"]
+    assert rows[("diffusion-policy", "Training")][3] == "0.100 ± 0.000"
+    # the paper's pair
+    assert rows[("doppler", "Training")][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
+    assert rows[("diffusion-policy", "Test")][4:] == ["32.8 ± 1.5", "0.385 ± 0.028"]
+    assert not [t for t in report.tables if "Table III layout" in t.title]
+    # summary.json carries the tables and the score per group
+    _, out = write_report(tmp_path / "rep", load_results(paths), figures=False, paper=True)
+    body = json.loads((out / "summary.json").read_text())
+    assert any("Table II layout" in t["title"] for t in body["tables"])
+    g = [x for x in body["groups"] if x["method"] == "doppler"][0]
+    assert g["splits"]["train"]["mean_std"]["roll_score"]["mean"] == pytest.approx(0.4)
+    assert g["paper"]["train"]["roll_score"] == [0.386, 0.022]
+
+
+def test_table_three_rows_env_by_method_nominal_and_perturbed(tmp_path):
+    eps_n = [("q:1#0", "all", S, "true", 10, S, "true", 9),
+             ("q:1#1", "all", S, "true", 10, S, "true", 9),
+             ("q:2#0", "all", V, "false", 10, S, "true", 9),
+             ("q:2#1", "all", S, "true", 10, S, "true", 9)]
+    eps_p = [(t, sp, V if i % 2 else S, "false" if i % 2 else "true", *rest)
+             for i, (t, sp, _v, _e, *rest) in enumerate(eps_n)]
+    paths = [_fake_env_results(tmp_path / "n.zarr", "quadruped-lab", "doppler", 0, eps_n),
+             _fake_env_results(tmp_path / "p.zarr", "quadruped-lab", "doppler", 0, eps_p,
+                               perturb=True),
+             _fake_env_results(tmp_path / "o.zarr", "quadruped-office", "ltldog-s", 0, eps_n)]
+    report = build_report(group_metrics(load_results(paths)), paper=True)
+    (t3,) = [t for t in report.tables if "Table III" in t.title]
+    assert t3.columns == ["Env", "Method", "LTL set", "LTL", "Perturbation", "Paper LTL",
+                          "Paper perturbation"]
+    assert t3.rows == [
+        ["quadruped-lab", "doppler", "All", "75.0 ± 0.0", "50.0 ± 0.0", "95 ± 0", "95 ± 0"],
+        ["quadruped-office", "ltldog-s", "All", "75.0 ± 0.0", "-", "30 ± 0", "15 ± 0"]]
+    assert not [t for t in report.tables if "Table II layout" in t.title]

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 import torch
+from trainer_cli import assert_one_line_error, labelled_maze, sigterm_then_resume, tiny_args
 
-from doppler_cli.artifacts import write_dataset
 from doppler_cli.learn.train_critic import (
     BankTargets,
     CriticData,
@@ -176,28 +176,13 @@ def test_bank_replays_its_fills_on_resume():
 # -- the CLI ------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def maze_inputs(tmp_path_factory):
-    """A small labelled maze2d-medium dataset, a closure and a tiny diffusion checkpoint."""
-    from doppler_cli.envs.collect import collect
-    from doppler_cli.envs.registry import make
+    """A small labelled maze2d-medium dataset (and an unlabeled copy), a closure, another
+    propositions' closure and a tiny diffusion checkpoint (and one for another env)."""
     from doppler_cli.models.checkpoint import diffusion_payload, save_diffusion
     from doppler_cli.models.diffusion import DiffusionConfig, OptionDiffusion
 
     d = tmp_path_factory.mktemp("critic_cli")
-    col = collect("maze2d-medium", steps=3000, seed=0)
-    env = make("maze2d-medium")
-    spec = env.region_spec
-    env.close()
-    arrays = dict(col.arrays)
-    unlabeled = d / "unlabeled.zarr"
-    write_dataset(unlabeled, arrays, col.attrs)
-    arrays["data/labels"] = spec.label(arrays["data/obs"])
-    labeled = d / "maze.zarr"
-    write_dataset(labeled, arrays, {**col.attrs, "propositions": spec.propositions,
-                                    "regions": spec.to_dict()})
-    closure = build_closure(["~p0 U (p1 & (~p2 U p3))", "~p4 U p5"], spec.propositions)
-    (d / "closure.json").write_text(json.dumps(closure.to_json_dict()))
-    other = build_closure(["~a U b"], ["a", "b"])
-    (d / "other.json").write_text(json.dumps(other.to_json_dict()))
+    arrays = labelled_maze(d, ["~p0 U (p1 & (~p2 U p3))", "~p4 U p5"])
     cfg = DiffusionConfig(obs_dim=4, act_dim=2, horizon=8, n_diffusion_steps=4, dim=8,
                           dim_mults=(1, 2))
     torch.manual_seed(0)
@@ -210,11 +195,7 @@ def maze_inputs(tmp_path_factory):
 
 
 def _args(d, out="critic.pt", *extra):
-    return ["train-critic", str(d / "maze.zarr"), "--diffusion", str(d / "diffusion.pt"),
-            "--closure", str(d / "closure.json"), "-o", str(d / out), "--preset", "tiny",
-            "--steps", "12", "--log-every", "4", "--checkpoint-every", "8", "--device", "cpu",
-            "--threads", "1",
-            *extra]
+    return tiny_args("train-critic", d, out, ("--diffusion", "diffusion.pt"), *extra)
 
 
 def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
@@ -261,36 +242,81 @@ def test_cli_bad_input_is_exit_2_in_one_line(maze_inputs, run_cli, case, message
         args += ["--preview", "--preview-formula", "~p0 U ("]
     else:
         args[args.index("--closure") + 1] = str(d / "nope.json")
-    res = run_cli(*args)
-    assert res.code == 2, res.err
-    err = res.err.strip()
-    assert len(err.splitlines()) == 1 and message in err, err
+    assert_one_line_error(run_cli(*args), message)
     assert not (d / f"bad-{case}.pt").exists()
 
 
 def test_sigterm_saves_the_state_and_resume_continues(maze_inputs, run_cli):
-    import signal
-    import subprocess
-    import sys
-    import time
+    sigterm_then_resume(maze_inputs, _args, run_cli)
 
-    d = maze_inputs
-    args = _args(d, "sig.pt", "--steps", "100000", "--checkpoint-every", "100000",
-                 "--log-every", "1")
-    code = "import sys; from doppler_cli.cli import main; sys.exit(main(sys.argv[1:]))"
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    metrics = d / "sig.metrics.jsonl"
-    deadline = time.time() + 60
-    while time.time() < deadline and (not metrics.exists()
-                                      or len(metrics.read_text().splitlines()) < 3):
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    assert "SIGTERM at step" in err and out == ""
-    assert (d / "sig.train.pt").exists() and not (d / "sig.pt").exists()
-    step = int(err.split("SIGTERM at step ")[1].split(":")[0])
-    res = run_cli(*_args(d, "sig.pt", "--steps", str(step + 2), "--resume"))
-    assert res.code == 0, res.err
-    assert json.loads(res.out.strip().splitlines()[-1])["steps"] == step + 2
+
+# -- PushT: the combined reward teaches the critic the push ------------------------------------
+PUSH_STEP = 3.0  # px per step the block slides
+
+
+def _slide_obs(d: np.ndarray) -> np.ndarray:
+    """PushT obs with the block slid ``d`` px along world x from the goal pose; the agent is
+    parked outside every region (so the formula never progresses: the push alone differs)."""
+    from doppler_cli.envs.pusht import GOAL_POSE
+
+    d = np.asarray(d, np.float64)
+    return np.stack([np.full_like(d, 60.0), np.full_like(d, 60.0), GOAL_POSE[0] + d,
+                     np.full_like(d, GOAL_POSE[1]), np.full_like(d, GOAL_POSE[2])], axis=-1)
+
+
+def _slide_data(n_episodes: int = 40, length: int = 60, seed: int = 0) -> CriticData:
+    rng = np.random.default_rng(seed)
+    obs, act = [], []
+    for _ in range(n_episodes):
+        d, s = rng.uniform(0, 90), rng.choice([-1.0, 0.0, 1.0])
+        for _ in range(length):
+            if rng.random() < 0.1:
+                s = rng.choice([-1.0, 0.0, 1.0])
+            obs.append(_slide_obs(np.array(d)))
+            act.append((s, 0.0))
+            d = float(np.clip(d + PUSH_STEP * s, 0.0, 90.0))
+    o = np.asarray(obs, np.float32)
+    arrays = {"data/obs": o, "data/action": np.asarray(act, np.float32),
+              "meta/episode_ends": np.arange(1, n_episodes + 1, dtype=np.int64) * length,
+              "data/labels": np.zeros((len(o), 4), np.uint8)}
+    return CriticData.from_arrays(arrays, {"env_id": "pusht",
+                                           "propositions": ["p0", "p1", "p2", "p3"]},
+                                  content_hash="synthetic")
+
+
+def _slides(start_obs: torch.Tensor) -> torch.Tensor:
+    """Options (B, 3, H, 7) sliding the block toward the goal, not at all, away from it."""
+    from doppler_cli.envs.pusht import GOAL_POSE
+
+    d0 = start_obs[:, 2].double().numpy() - GOAL_POSE[0]
+    out = np.zeros((len(d0), 3, H, 7))
+    for j, s in enumerate((-1.0, 0.0, 1.0)):
+        d = d0.copy()
+        for t in range(H):
+            out[:, j, t, 0] = s
+            out[:, j, t, 2:] = _slide_obs(d)
+            d = np.clip(d + PUSH_STEP * s, 0.0, 90.0)
+    return torch.as_tensor(out, dtype=torch.float32)
+
+
+def test_pusht_critic_prefers_pushing_toward_the_goal(tmp_path):
+    data = _slide_data()
+    closure = build_closure(["F p0"], ["p0", "p1", "p2", "p3"])
+    normalizer = LimitsNormalizer.fit(transitions(data.obs, data.action))
+
+    def propose(start_obs, m, generator):
+        return normalizer.normalize(_slides(start_obs))
+
+    config = resolve_config("tiny", {"steps": 250, "batch_size": 64, "n_targets": 3,
+                                     "targets": "fresh", "gamma": 0.9, "holdout": 0.0,
+                                     "eval_pairs": 0, "lr": 2e-3})
+    summary = train(data, closure, config, tmp_path / "critic.pt", proposer=propose,
+                    normalizer=normalizer, horizon=H, seed=0, show_progress=False, threads=1)
+    assert summary is not None and summary["task_reward_weight"] == 0.5
+    loaded = load_critic(tmp_path / "critic.pt")
+    assert loaded.training["task_reward_weight"] == 0.5
+    starts = torch.as_tensor(_slide_obs(np.array([20.0, 35.0, 50.0])), dtype=torch.float32)
+    options = _slides(starts)
+    for formula in ("true", "F p0"):  # after the formula is satisfied, and before
+        q = score(loaded.critic, starts, formula, options)
+        assert (q.argmax(dim=1) == 0).all(), (formula, q)

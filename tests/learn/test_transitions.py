@@ -138,3 +138,108 @@ def test_monte_carlo_outcome_follows_the_episode_to_its_end():
     assert not out.done[1] and out.reward[1] == 0.0  # start label not counted; nothing after
     assert out.reward[2] == pytest.approx(-(GAMMA**3)) and out.done[2]
     assert not out.done[3]
+
+
+# -- PushT: the formula AND the push (combined reward, true open until the push is done) ------
+def _pusht_closure():
+    return build_closure(["~p1 U p0", "F p2"], ["p0", "p1", "p2", "p3"])
+
+
+def _block_obs(poses):
+    """PushT obs rows (agent xy, block xy, angle) for block poses, agent parked far away."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return np.concatenate([np.full((len(poses), 2), 60.0), poses], axis=1)
+
+
+def _reward_of(pose):
+    """The definition: clip(coverage / 0.95, 0, 1) with the scalar polygon clipper."""
+    from doppler_cli.envs import pusht_geometry as geom
+    from doppler_cli.envs.pusht import GOAL_POSE
+
+    return min(max(geom.coverage(tuple(pose), GOAL_POSE) / 0.95, 0.0), 1.0)
+
+
+def test_vectorized_task_reward_equals_the_scalar_coverage():
+    from doppler_cli.envs.pusht import GOAL_POSE, task_reward
+
+    rng = np.random.default_rng(3)
+    poses = np.stack([rng.uniform(150, 360, 400), rng.uniform(150, 360, 400),
+                      rng.uniform(-7, 7, 400)], axis=1)
+    poses[0] = GOAL_POSE  # exact goal: coverage 1
+    got = task_reward(_block_obs(poses))
+    want = np.array([_reward_of(p) for p in poses])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert got[0] == 1.0 and (got > 0).any() and (got == 0).any()
+
+
+def test_combined_reward_adds_weighted_push_progress_and_true_stays_open():
+    from doppler_cli.envs.pusht import GOAL_POSE, task_reward
+
+    closure = _pusht_closure()
+    k, gamma, w = 3, GAMMA, 0.5
+    g = np.array(GOAL_POSE)
+    # One episode of 8 rows: the block slides onto the goal (rows 4..7 exactly on it).
+    poses = np.array([g + [60, 0, 0], g + [45, 0, 0], g + [30, 0, 0], g + [15, 0, 0],
+                      g, g, g, g])
+    obs = _block_obs(poses)
+    labels = np.zeros((8, 4), np.uint8)
+    labels[2, 0] = 1  # the agent enters p0 at row 2: "~p1 U p0" becomes true there
+    assign = closure.assignment_indices(labels)
+    starts = np.arange(0, 8 - k)
+    rows = task_reward(obs)
+    table = TransitionTable.build(closure, assign, starts, k, gamma, task_rewards=rows,
+                                  task_weight=w)
+    plain = TransitionTable.build(closure, assign, starts, k, gamma)
+    until = closure.index(parse("~p1 U p0", closure.propositions))
+    t_idx = closure.true_index
+    for i in starts:
+        for f in (until, t_idx):
+            r, d, nxt = table.lookup(np.array([i]), np.array([f]))
+            r0, _, nxt0 = plain.lookup(np.array([i]), np.array([f]))
+            progress_ = _reward_of(poses[i + k]) - _reward_of(poses[i])
+            assert r[0] == pytest.approx(float(r0[0]) + w * progress_, abs=1e-6)
+            assert nxt[0] == nxt0[0]  # the formula part is the LTL's
+            # done: never at true unless the push is finished at the window's end
+            finished = _reward_of(poses[i + k]) >= 1.0
+            assert bool(d[0]) == (int(nxt[0]) == closure.false_index
+                                  or (int(nxt[0]) == t_idx and finished))
+    # window 0 satisfies the formula (+1 at step 2, γ^1) and pushes; not done (push unfinished)
+    r, d, nxt = table.lookup(np.array([0]), np.array([until]))
+    assert int(nxt[0]) == t_idx and not d[0]
+    assert r[0] == pytest.approx(gamma + w * (_reward_of(poses[3]) - _reward_of(poses[0])),
+                                 abs=1e-6)
+    # from true, a window that ends on the goal is done; its reward is the push alone
+    r, d, _ = table.lookup(np.array([1]), np.array([t_idx]))
+    assert d[0] and r[0] == pytest.approx(w * (1.0 - _reward_of(poses[1])), abs=1e-6)
+    assert r.dtype == np.float32
+
+
+def test_zero_weight_is_bit_identical_to_the_ltl_table(closure):
+    rng = np.random.default_rng(5)
+    labels = _random_labels(rng, 300, len(PROPS))
+    assign = closure.assignment_indices(labels)
+    starts = np.arange(0, 300 - 8)
+    a = TransitionTable.build(closure, assign, starts, 7, GAMMA)
+    b = TransitionTable.build(closure, assign, starts, 7, GAMMA,
+                              task_rewards=rng.uniform(size=300), task_weight=0.0)
+    w = rng.integers(0, len(starts), 500)
+    f = rng.integers(0, len(closure), 500)
+    for x, y in zip(a.lookup(w, f), b.lookup(w, f), strict=True):
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+    assert b.task is None
+
+
+def test_task_reward_weights_per_env():
+    from doppler_cli.errors import InputError
+    from doppler_cli.learn.train_critic import resolve_config, with_task_reward
+
+    cfg = resolve_config("tiny")
+    assert with_task_reward(cfg, "maze2d-medium").task_reward_weight == 0.0
+    assert with_task_reward(cfg, "quadruped-lab").task_reward_weight == 0.0
+    assert with_task_reward(cfg, "pusht").task_reward_weight == 0.5
+    assert with_task_reward(resolve_config("tiny", {"task_reward_weight": 2.0}),
+                            "pusht").task_reward_weight == 2.0
+    with pytest.raises(InputError, match="no task reward"):
+        with_task_reward(resolve_config("tiny", {"task_reward_weight": 1.0}), "maze2d-medium")
+    with pytest.raises(InputError, match="task-reward-weight"):
+        resolve_config("tiny", {"task_reward_weight": -1.0})

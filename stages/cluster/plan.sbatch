@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+#SBATCH --job-name=doppler-plan
+#SBATCH --array=0-17
+#SBATCH --ntasks=1
+#SBATCH --cpus-per-task=2
+#SBATCH --gres=gpu:1
+#SBATCH --mem=16G
+#SBATCH --time=04:00:00
+#SBATCH --requeue
+# One array task = one (seed, method): task i plans with SEEDS[i / M] and METHODS[i % M]
+# (M methods) every evaluation task of the env from STARTS seeded starts into
+# DIR/seed-S/plans-M.jsonl (the paper's planning column; the stream the rollouts run).
+source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
+cl_load
+read -ra seeds_a <<< "$SEEDS"
+read -ra methods_a <<< "$RUN_METHODS"
+i=$(cl_array_index)
+m=${#methods_a[@]}
+seed=$(cl_nth $(( i / m )) "${seeds_a[@]}")
+method=$(cl_nth $(( i % m )) "${methods_a[@]}")
+run="$OUT/seed-$seed"
+plans="$run/plans-$method.jsonl"
+[[ -e "$plans" ]] && { echo "-- skip: $plans exists" >&2; exit 0; }
+mapfile -t ltl < <(cl_eval_flags)
+subset=()
+[[ -n "${TASKS:-}" ]] && subset=(--tasks "$TASKS")
+read -ra extra <<< "$(pl_value PLAN_FLAGS)"
+cl_step "plan $method seed $seed" "$DOPPLER" plan "${ltl[@]}" "${subset[@]}" --env "$ENV" \
+  --models "$run" --method "$method" --starts "$RUN_STARTS" --seed "$seed" --device "$DEVICE" \
+  --threads 1 "${extra[@]}" -o "$plans"

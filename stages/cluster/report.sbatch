@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+#SBATCH --job-name=doppler-report
+#SBATCH --ntasks=1
+#SBATCH --cpus-per-task=2
+#SBATCH --mem=16G
+#SBATCH --time=01:00:00
+# After every rollout array: merges each DIR/seed-S/rollout-*.parts/ into
+# DIR/seed-S/rollout-*.zarr (merge_parts.py: stream order, the unsharded run's bytes) and writes
+# the report over all of them to DIR/report/ (report.md, summary.json, figures).
+source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
+cl_load
+py=$(pl_doppler_python)
+[[ -n "$py" ]] || cl_die "cannot find the python of '$DOPPLER' (set DOPPLER_PYTHON)"
+results=()
+read -ra seeds_a <<< "$SEEDS"
+for seed in "${seeds_a[@]}"; do
+  for method in $RUN_METHODS; do
+    for cond in $(cl_conditions); do
+      name=$(cl_rollout_name "$method" "$cond")
+      merged="$OUT/seed-$seed/$name.zarr"
+      [[ -e "$merged" ]] || cl_step "merge $name seed $seed" "$py" \
+        "$DOPPLER_ROOT/stages/cluster/merge_parts.py" "$OUT/seed-$seed/$name.parts" "$merged"
+      results+=("$merged")
+    done
+  done
+done
+cl_step report "$DOPPLER" report "${results[@]}" -o "$OUT/report" --paper --force
+echo "== report: $OUT/report/report.md" >&2

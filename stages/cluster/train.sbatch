@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+#SBATCH --job-name=doppler-train
+#SBATCH --array=0-2
+#SBATCH --nodes=1
+#SBATCH --ntasks-per-node=1
+#SBATCH --gres=gpu:4
+#SBATCH --cpus-per-task=16
+#SBATCH --mem=64G
+#SBATCH --time=24:00:00
+#SBATCH --requeue
+#SBATCH --signal=B:TERM@300
+# One array task = one model seed (SEEDS[SLURM_ARRAY_TASK_ID]): trains, in order, the models
+# the requested methods need into DIR/seed-S/: diffusion.pt, critic.pt (DOPPLER, q-guidance),
+# plan.pt (diffuser, ltldog-s/-r), regressor.pt (ltldog-r), policy.pt (diffusion-policy).
+# Each training runs under torchrun: NPROC processes per node (DDP; one per GPU) on
+# SLURM_NNODES nodes (submit.sh --nodes/--gpus), rendezvous on the first node; rank 0 writes.
+# Every training passes --resume, so a requeued or pre-empted task (SIGTERM saves the training
+# state) continues where it stopped; a model already there is skipped.
+source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
+cl_load
+# A TERM to the batch shell (--signal=B:TERM before the time limit, pre-emption) goes on to the
+# training process (doppler, or srun -> torchrun -> its workers), which saves its state and
+# exits; the next submission continues it with --resume.
+forward_term() {
+  local pid child
+  for pid in $(jobs -pr); do
+    for child in $(ps -o pid= --ppid "$pid" 2>/dev/null); do kill -TERM "$child" 2>/dev/null || true; done
+  done
+  wait || true
+  exit 143
+}
+trap forward_term TERM
+read -ra seeds_a <<< "$SEEDS"
+seed=$(cl_nth "$(cl_array_index)" "${seeds_a[@]}")
+run="$OUT/seed-$seed"
+mkdir -p "$run"
+common=(--preset "$PRESET" --seed "$seed" --device "$DEVICE" --resume)
+[[ -n "${THREADS:-}" ]] && common+=(--threads "$THREADS")
+steps_d=() steps_c=()
+[[ -n "${DIFFUSION_STEPS:-}" ]] && steps_d=(--steps "$DIFFUSION_STEPS")
+[[ -n "${CRITIC_STEPS:-}" ]] && steps_c=(--steps "$CRITIC_STEPS")
+train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
+  local name=$1 output=$2; shift 2
+  [[ -e "$output" ]] && { echo "-- skip: $output exists" >&2; return 0; }
+  cl_step "$name seed $seed" "$@" &
+  wait $!
+}
+for role in $NEEDED; do
+  read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
+  case "$role" in
+    diffusion) train train-diffusion "$run/diffusion.pt" cl_launch "$DOPPLER" train-diffusion \
+        "$data" -o "$run/diffusion.pt" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
+    critic) read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
+      train train-critic "$run/critic.pt" cl_launch "$DOPPLER" train-critic "$data" \
+        --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
+        "${common[@]}" "${steps_c[@]}" "${extra[@]}" ;;
+    plan|policy)
+      table=PLAN_HORIZON; [[ $role == policy ]] && table=POLICY_HORIZON
+      h=$(pl_value "$table"); [[ -n "$h" ]] || cl_die "$table has no value for $ENV/$PRESET"
+      train "train-$role" "$run/$role.pt" cl_launch "$DOPPLER" train-diffusion "$data" \
+        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
+    regressor) read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"
+      train train-regressor "$run/regressor.pt" "$DOPPLER" train-regressor "$data" \
+        --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
+        "${extra[@]}" ;;
+  esac
+done

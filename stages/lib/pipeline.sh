@@ -1,0 +1,483 @@
+# shellcheck shell=bash
+# stages/lib/pipeline.sh: the DOPPLER pipeline of one domain, shared by stages/maze2d.sh,
+# stages/pusht.sh and stages/quadruped.sh (sourced, not run). Per env of the domain:
+#   collect -> label -> closure of the TRAIN tasks -> per seed: the models the requested
+#   methods need -> plan (per method) -> rollout (nominal, --perturb, --control-noise) -> report
+#
+# A wrapper declares its domain, then calls `pipeline_main "$@"`:
+#
+#   PIPELINE_NAME=maze2d.sh                  name in messages and --help
+#   PIPELINE_ENVS="maze2d-medium maze2d-large"   accepted --env values
+#   PIPELINE_DEFAULT_ENV=maze2d-medium
+#   PIPELINE_METHODS_ALL="doppler doppler-iid ..."   what --methods all means (the methods valid
+#                                            for the domain; those the installed doppler does
+#                                            not register yet are skipped with a warning)
+#   PIPELINE_CONTROL_NOISE=1                 (optional) accept --control-noise X
+#   Preset tables, associative arrays (declare -gA: the cluster jobs source the wrapper inside
+#   a function) keyed by PRESET or by ENV/PRESET (the latter wins):
+#     COLLECT_STEPS STARTS METHODS           defaults of --collect-steps, --starts, --methods
+#     PLAN_HORIZON                           horizon of RUN/plan.pt (diffuser, ltldog-s/-r)
+#     POLICY_HORIZON                         horizon of RUN/policy.pt (diffusion-policy)
+#     DIFFUSION_FLAGS CRITIC_FLAGS REGRESSOR_FLAGS PLAN_FLAGS ROLLOUT_FLAGS PERTURB_FLAGS
+#     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
+#                                            --diffusion-steps, so its own --steps wins)
+#                                            extra flags of those stages (word-split)
+#   domain_envs ENV          print the env ids that --env ENV stands for (default: ENV)
+#   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file) and EVAL_TASKS (array:
+#                            the task files planned and rolled out); may write files in DIR
+#
+# Each method needs model roles (the registry's Method.requires, asked from the installed
+# doppler; the table below when it cannot be asked). The pipeline trains a role only when a
+# requested method needs it:
+#   diffusion  RUN/diffusion.pt  train-diffusion (option horizon of the preset)
+#   critic     RUN/critic.pt     train-critic (needs diffusion)
+#   plan       RUN/plan.pt       train-diffusion --horizon PLAN_HORIZON (long-horizon baselines)
+#   regressor  RUN/regressor.pt  train-regressor --plan RUN/plan.pt (ltldog-r; needs plan)
+#   policy     RUN/policy.pt     train-diffusion --horizon POLICY_HORIZON (diffusion-policy)
+#
+# Layout under --out DIR (one env): DIR/data.zarr, DIR/closure.json, DIR/seed-S/{diffusion.pt,
+# critic.pt, plan.pt, regressor.pt, policy.pt, plans-M.jsonl, rollout-M.zarr,
+# rollout-M-perturb.zarr, rollout-M-noise.zarr}, DIR/report/, DIR/timings.tsv, DIR/logs/ (each
+# stage's stdout: its JSON summary lines). Several envs (quadruped --env both): the same per env
+# in DIR/ENV/, one report over all of them in DIR/report/, one DIR/timings.tsv.
+#
+# Reruns skip every stage whose output exists (training and rollouts resume from their saved
+# state with --resume); --force reruns all of them. A failing stage stops the run (exit 1);
+# bad flags exit 2.
+
+set -euo pipefail
+
+PIPELINE_ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
+
+# Model roles of each method when the registry cannot be asked (doppler_cli.planning.methods).
+declare -gA PIPELINE_ROLES_FALLBACK=(
+  [doppler]="diffusion critic" [doppler-iid]="diffusion critic" [q-guidance]="diffusion critic"
+  [diffuser]="plan" [ltldog-s]="plan" [ltldog-r]="plan regressor" [diffusion-policy]="policy"
+)
+PIPELINE_ROLE_ORDER="diffusion critic plan regressor policy"
+declare -gA PIPELINE_ROLE_NEEDS=([critic]=diffusion [regressor]=plan)
+
+pl_usage_error() { echo "${PIPELINE_NAME}: $* (try --help)" >&2; exit 2; }
+pl_fail() { echo "${PIPELINE_NAME}: error: $*" >&2; exit 1; }
+pl_is_uint() { [[ $1 =~ ^[0-9]+$ ]]; }
+
+pipeline_usage() {
+  local noise=""
+  [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] && noise="
+  --control-noise X           also roll out every method with Gaussian actuation noise of std X
+                              (env units) into rollout-M-noise.zarr (report condition 'noise X')"
+  cat <<EOF
+${PIPELINE_DESCRIPTION:-}
+Usage: stages/${PIPELINE_NAME} [FLAGS]
+
+Flags (each overrides the preset's value):
+  --preset tiny|small|paper   sizes of data, models and evaluation (default small)
+  --out DIR                   output folder (default runs/ENV-PRESET); everything goes under it
+  --env ENV                   ${PIPELINE_ENVS// /|} (default ${PIPELINE_DEFAULT_ENV})
+  --seeds "0 1 2"             model seeds: the models are trained, planned and rolled out once
+                              per seed; the report gives mean ± std over seeds (default 0)
+  --starts N                  seeded start states per task
+  --tasks N                   only the first N tasks of each task file (a quick subset)
+  --methods "M ..."           planning methods, or 'all' (${PIPELINE_METHODS_ALL}); each
+                              method's models are trained only when it is asked for
+  --collect-steps N           steps of non-expert data to collect
+  --diffusion-steps N         training steps of the diffusion models (options, plan, policy)
+  --critic-steps N            training steps of the option critic
+  --video N                   mp4 of the first N episodes of each rollout (default 2)
+  --jobs N                    rollouts run in parallel (default 2, one thread each)
+  --threads N                 torch threads of the training stages (default 1: on a shared
+                              2-core machine one thread trained 7x faster than two)
+  --no-perturb                skip the kidnapped-robot rollouts (rollout --perturb)${noise}
+  --force                     rerun every stage, overwriting the outputs of an earlier run
+  -h, --help                  this help
+
+Preset defaults (tiny / small / paper):
+$(pl_preset_table)
+A rerun skips the stages whose outputs exist and resumes interrupted training and rollouts.
+Stage times go to DIR/timings.tsv, each stage's stdout to DIR/logs/.
+EOF
+}
+
+# pl_lookup TABLE KEY...: the first of TABLE[KEY] that is set (empty when none is).
+pl_lookup() {
+  [[ "$(declare -p "$1" 2>/dev/null)" == "declare -A"* ]] || return 0  # no such table
+  local -n _table=$1; shift
+  local k
+  for k in "$@"; do
+    if [[ -v "_table[$k]" ]]; then printf '%s' "${_table[$k]}"; return 0; fi
+  done
+  return 0
+}
+# pl_value TABLE: TABLE's value for the current env and preset.
+pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
+
+pl_preset_table() {
+  local t p row
+  for t in COLLECT_STEPS STARTS METHODS PLAN_HORIZON POLICY_HORIZON; do
+    declare -p "$t" >/dev/null 2>&1 || continue
+    row=""
+    for p in tiny small paper; do row+="$(pl_lookup "$t" "$p") / "; done
+    printf '  %-16s %s\n' "$t" "${row% / }"
+  done
+}
+
+pl_parse_flags() {
+  preset=small env="$PIPELINE_DEFAULT_ENV" seeds="0" out="" starts="" tasks="" methods=""
+  collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
+  force="" control_noise=""
+  while [[ $# -gt 0 ]]; do
+    case "$1" in
+      -h|--help) pipeline_usage; exit 0 ;;
+      --no-perturb) perturb=0; shift; continue ;;
+      --force) force=--force; shift; continue ;;
+    esac
+    local flag=$1
+    case "$flag" in
+      --preset|--out|--env|--seeds|--starts|--tasks|--methods|--collect-steps|\
+      --diffusion-steps|--critic-steps|--video|--jobs|--threads) ;;
+      --control-noise) [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] ||
+        pl_usage_error "--control-noise is not a flag of ${PIPELINE_NAME}" ;;
+      *) pl_usage_error "unknown argument '$flag'" ;;
+    esac
+    [[ $# -ge 2 ]] || pl_usage_error "$flag needs a value"
+    local value=$2; shift 2
+    case "$flag" in
+      --preset) preset=$value ;;
+      --out) out=$value ;;
+      --env) env=$value ;;
+      --seeds) seeds=$value ;;
+      --starts) starts=$value ;;
+      --tasks) tasks=$value ;;
+      --methods) methods=$value ;;
+      --collect-steps) collect_steps=$value ;;
+      --diffusion-steps) diffusion_steps=$value ;;
+      --critic-steps) critic_steps=$value ;;
+      --video) video=$value ;;
+      --jobs) jobs=$value ;;
+      --threads) threads=$value ;;
+      --control-noise) control_noise=$value ;;
+    esac
+  done
+  case "$preset" in tiny|small|paper) ;; *)
+    pl_usage_error "--preset must be tiny, small or paper, got '$preset'" ;;
+  esac
+  [[ " $PIPELINE_ENVS " == *" $env "* ]] ||
+    pl_usage_error "--env must be one of: ${PIPELINE_ENVS// /, } (got '$env')"
+  local name
+  for name in starts tasks collect_steps diffusion_steps critic_steps; do
+    local v=${!name}
+    [[ -z "$v" ]] || { pl_is_uint "$v" && (( v >= 1 )); } ||
+      pl_usage_error "--${name//_/-} must be a positive integer, got '$v'"
+  done
+  pl_is_uint "$video" || pl_usage_error "--video must be an integer >= 0, got '$video'"
+  for name in jobs threads; do
+    { pl_is_uint "${!name}" && (( ${!name} >= 1 )); } ||
+      pl_usage_error "--$name must be a positive integer, got '${!name}'"
+  done
+  [[ -n "${seeds// /}" ]] || pl_usage_error "--seeds must name at least one seed"
+  local s
+  for s in $seeds; do
+    [[ $s =~ ^-?[0-9]+$ ]] || pl_usage_error "--seeds must be integers, got '$s'"
+  done
+  [[ -z "$control_noise" || $control_noise =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] ||
+    pl_usage_error "--control-noise must be a number >= 0, got '$control_noise'"
+}
+
+# The interpreter of the doppler console script (to ask the method registry).
+pl_doppler_python() {
+  if [[ -n "${DOPPLER_PYTHON:-}" ]]; then echo "$DOPPLER_PYTHON"; return; fi
+  local script line
+  script=$(command -v "$DOPPLER" 2>/dev/null) || return 0
+  IFS= read -r line < "$script" || return 0
+  [[ $line == '#!'* ]] && echo "${line#\#!}"
+  return 0
+}
+
+# Fill REGISTERED (methods the installed doppler registers) and ROLES[method] from the registry.
+pl_query_registry() {
+  declare -gA ROLES=()
+  REGISTERED=""
+  local py out line
+  py=$(pl_doppler_python)
+  if [[ -n "$py" ]] && out=$("$py" - 2>/dev/null <<'PY'
+from doppler_cli.planning.methods import get_method, method_names
+
+for name in method_names():
+    print(name, *get_method(name).requires)
+PY
+  ); then
+    while read -r line; do
+      [[ -n "$line" ]] || continue
+      REGISTERED+=" ${line%% *}"
+      ROLES[${line%% *}]=$([[ $line == *" "* ]] && echo "${line#* }")
+    done <<< "$out"
+    REGISTERED=${REGISTERED# }
+  else
+    echo "${PIPELINE_NAME}: warning: cannot ask the installed doppler for its methods" \
+      "(set DOPPLER_PYTHON); using the built-in table of model roles" >&2
+    REGISTERED="$PIPELINE_METHODS_ALL"
+    local m
+    for m in $PIPELINE_METHODS_ALL; do ROLES[$m]=${PIPELINE_ROLES_FALLBACK[$m]:-}; done
+  fi
+}
+
+# Resolve --methods (default, 'all', or a list) against the domain and the registry.
+pl_resolve_methods() {
+  local requested=$1 m resolved="" skipped=""
+  if [[ "$requested" == all ]]; then
+    for m in $PIPELINE_METHODS_ALL; do
+      if [[ " $REGISTERED " == *" $m "* ]]; then resolved+=" $m"; else skipped+=" $m"; fi
+    done
+    [[ -z "$skipped" ]] || echo "${PIPELINE_NAME}: warning: --methods all: not registered" \
+      "by this doppler yet, skipped:$skipped" >&2
+  else
+    for m in $requested; do
+      [[ " $PIPELINE_METHODS_ALL " == *" $m "* ]] ||
+        pl_usage_error "--methods: '$m' is not a method of this domain (${PIPELINE_METHODS_ALL})"
+      [[ " $REGISTERED " == *" $m "* ]] ||
+        pl_usage_error "--methods: '$m' is not registered by this doppler (it has: $REGISTERED)"
+      [[ " $resolved " == *" $m "* ]] || resolved+=" $m"
+    done
+  fi
+  resolved=${resolved# }
+  [[ -n "$resolved" ]] || pl_usage_error "--methods: no method to run"
+  methods=$resolved
+}
+
+# The model roles the methods need, with their dependencies, in training order.
+pl_needed_roles() {
+  local m r wanted=" "
+  for m in $methods; do
+    for r in ${ROLES[$m]:-}; do
+      [[ " $PIPELINE_ROLE_ORDER " == *" $r "* ]] ||
+        pl_fail "method $m needs a '$r' model, which this pipeline cannot train"
+      wanted+="$r ${PIPELINE_ROLE_NEEDS[$r]:-} "
+    done
+  done
+  NEEDED=""
+  for r in $PIPELINE_ROLE_ORDER; do [[ "$wanted" == *" $r "* ]] && NEEDED+=" $r"; done
+  NEEDED=${NEEDED# }
+  if [[ " $NEEDED " == *" regressor "* ]] && ! "$DOPPLER" train-regressor --help >/dev/null 2>&1
+  then
+    pl_usage_error "ltldog-r needs a satisfaction regressor, but this doppler has no" \
+      "'train-regressor' command yet; drop ltldog-r from --methods"
+  fi
+}
+
+# -- running stages -------------------------------------------------------------------------------
+# pl_slug NAME: a file name for a stage ("train-critic seed 0" -> train-critic-seed-0).
+pl_slug() { local s=${1//[^A-Za-z0-9._-]/-}; echo "${s//--/-}"; }
+
+# stage NAME CMD...: run CMD (stdout to DIR/logs/NAME.out), time it into timings.tsv.
+stage() {
+  local name=$1; shift
+  local t0=$SECONDS rc=0 log
+  log="$logs/$(pl_slug "$name").out"
+  echo "== $name" >&2
+  "$@" > "$log" || rc=$?
+  if (( rc != 0 )); then
+    echo "${PIPELINE_NAME}: error: stage '$name' failed (exit $rc); its stdout: $log" >&2
+    exit "$rc"
+  fi
+  printf '%s\t%s\n' "$name" "$((SECONDS - t0))" >> "$timings"
+  echo "   $name: $((SECONDS - t0)) s" >&2
+}
+
+# done_already FILE: true (skip the stage) when FILE exists and --force was not given.
+done_already() {
+  if [[ -z "$force" && -e "$1" ]]; then
+    echo "-- skip: ${1#"$out"/} exists" >&2
+    return 0
+  fi
+  stages_run=$((stages_run + 1))
+  return 1
+}
+
+# bg NAME CMD...: a stage in the background, at most --jobs at a time.
+running=0
+bg() {
+  if (( running >= jobs )); then wait -n; running=$((running - 1)); fi
+  stage "$@" &
+  running=$((running + 1))
+}
+wait_all() { while (( running > 0 )); do wait -n; running=$((running - 1)); done; }
+
+# On exit or a signal: end the background stages this script started (their doppler
+# processes first, by parent id, then the stage subshells).
+pl_cleanup() {
+  local pid child
+  for pid in $(jobs -pr); do
+    for child in $(ps -o pid= --ppid "$pid" 2>/dev/null); do kill "$child" 2>/dev/null || true; done
+    kill "$pid" 2>/dev/null || true
+  done
+}
+
+# -- the pipeline -----------------------------------------------------------------------------
+# pl_train_role ROLE RUN SEED: train the model of ROLE into RUN (skipped when there).
+pl_train_role() {
+  local role=$1 run=$2 seed=$3 resume=()
+  [[ -n "$force" ]] || resume=(--resume)
+  local steps_d=() steps_c=()
+  [[ -n "$diffusion_steps" ]] && steps_d=(--steps "$diffusion_steps")
+  [[ -n "$critic_steps" ]] && steps_c=(--steps "$critic_steps")
+  local common=(--preset "$preset" --threads "$threads" --seed "$seed")
+  local extra
+  case "$role" in
+    diffusion)
+      done_already "$run/diffusion.pt" && return 0
+      read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
+      stage "${prefix}train-diffusion seed $seed" "$DOPPLER" train-diffusion "$data" \
+        -o "$run/diffusion.pt" "${common[@]}" "${steps_d[@]}" "${extra[@]}" "${resume[@]}" $force ;;
+    critic)
+      done_already "$run/critic.pt" && return 0
+      read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
+      stage "${prefix}train-critic seed $seed" "$DOPPLER" train-critic "$data" \
+        --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
+        "${common[@]}" "${steps_c[@]}" "${extra[@]}" "${resume[@]}" $force ;;
+    plan|policy)
+      local table=PLAN_HORIZON
+      [[ $role == policy ]] && table=POLICY_HORIZON
+      local h
+      h=$(pl_value "$table")
+      [[ -n "$h" ]] || pl_fail "$table has no value for $cur_env at preset $preset"
+      done_already "$run/$role.pt" && return 0
+      if [[ $role == plan ]]; then  # the long-horizon model has its own schedule
+        read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"
+      else
+        read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
+      fi
+      stage "${prefix}train-$role seed $seed" "$DOPPLER" train-diffusion "$data" \
+        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" \
+        "${resume[@]}" $force ;;
+    regressor)
+      done_already "$run/regressor.pt" && return 0
+      read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"
+      stage "${prefix}train-regressor seed $seed" "$DOPPLER" train-regressor "$data" \
+        --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
+        "${extra[@]}" "${resume[@]}" $force ;;
+  esac
+}
+
+# pl_env_pipeline ENV DIR: data, closure, models, plans and rollouts of one env.
+pl_env_pipeline() {
+  cur_env=$1
+  local dir=$2
+  mkdir -p "$dir"
+  TRAIN_TASKS="" EVAL_TASKS=()
+  domain_tasks "$cur_env" "$dir"
+  [[ -n "$TRAIN_TASKS" && ${#EVAL_TASKS[@]} -gt 0 ]] ||
+    pl_fail "domain_tasks gave no task files for $cur_env"
+  local f
+  for f in "$TRAIN_TASKS" "${EVAL_TASKS[@]}"; do [[ -f "$f" ]] || pl_fail "no task file $f"; done
+
+  local n_collect n_starts
+  n_collect=${collect_steps:-$(pl_value COLLECT_STEPS)}
+  n_starts=${starts:-$(pl_value STARTS)}
+  data="$dir/data.zarr"
+  # A dataset without data/labels is one whose label stage did not finish.
+  if ! done_already "$data/data/labels"; then
+    stage "${prefix}collect" "$DOPPLER" collect --env "$cur_env" --steps "$n_collect" --seed 0 \
+      -o "$data" --force
+    stage "${prefix}label" "$DOPPLER" label "$data"
+  fi
+  closure="$dir/closure.json"
+  done_already "$closure" || stage "${prefix}closure" "$DOPPLER" closure "$TRAIN_TASKS" \
+    --env "$cur_env" -o "$closure" $force
+
+  local ltl=() subset=() plan_extra rollout_extra perturb_extra resume=()
+  for f in "${EVAL_TASKS[@]}"; do ltl+=(--ltl-file "$f"); done
+  [[ -n "$tasks" ]] && subset=(--tasks "$tasks")
+  [[ -n "$force" ]] || resume=(--resume)
+  read -ra plan_extra <<< "$(pl_value PLAN_FLAGS)"
+  read -ra rollout_extra <<< "$(pl_value ROLLOUT_FLAGS)"
+  read -ra perturb_extra <<< "$(pl_value PERTURB_FLAGS)"
+  local seed run role method plans r t0
+  for seed in $seeds; do
+    run="$dir/seed-$seed"
+    mkdir -p "$run"
+    for role in $NEEDED; do pl_train_role "$role" "$run" "$seed"; done
+    t0=$SECONDS  # plans run in the foreground while earlier rollouts run beside them
+    local before=$stages_run
+    for method in $methods; do
+      plans="$run/plans-$method.jsonl"
+      done_already "$plans" || stage "${prefix}plan $method seed $seed" "$DOPPLER" plan \
+        "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "$method" \
+        --starts "$n_starts" --seed "$seed" --threads 1 "${plan_extra[@]}" -o "$plans" $force
+      local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
+        "${rollout_extra[@]}" "${resume[@]}" $force)
+      r="$run/rollout-$method.zarr"
+      done_already "$r" || bg "${prefix}rollout $method seed $seed" "${rollout[@]}" -o "$r"
+      results+=("$r")
+      if (( perturb )); then
+        r="$run/rollout-$method-perturb.zarr"
+        done_already "$r" || bg "${prefix}rollout $method perturb seed $seed" "${rollout[@]}" \
+          --perturb "${perturb_extra[@]}" -o "$r"
+        results+=("$r")
+      fi
+      if [[ -n "$control_noise" ]]; then
+        r="$run/rollout-$method-noise.zarr"
+        done_already "$r" || bg "${prefix}rollout $method noise seed $seed" "${rollout[@]}" \
+          --control-noise "$control_noise" -o "$r"
+        results+=("$r")
+      fi
+    done
+    wait_all
+    if (( stages_run > before )); then
+      printf '%s\t%s\n' "${prefix}plans + rollouts seed $seed" "$((SECONDS - t0))" >> "$timings"
+    fi
+  done
+}
+
+pipeline_main() {
+  pl_parse_flags "$@"
+  if [[ -z "${DOPPLER:-}" ]]; then
+    if command -v doppler >/dev/null 2>&1; then DOPPLER=doppler
+    else DOPPLER="$PIPELINE_ROOT/.venv/bin/doppler"; fi
+  fi
+  command -v "$DOPPLER" >/dev/null 2>&1 ||
+    pl_fail "no doppler command ('$DOPPLER'); run 'make venv' or set DOPPLER"
+  local envs
+  if declare -F domain_envs >/dev/null; then envs=$(domain_envs "$env"); else envs=$env; fi
+  cur_env=${envs%% *}
+  methods=${methods:-$(pl_value METHODS)}
+  pl_query_registry
+  pl_resolve_methods "$methods"
+  pl_needed_roles
+  out=${out:-runs/$env-$preset}
+  mkdir -p "$out"
+  out=$(cd "$out" && pwd)
+  logs="$out/logs"
+  mkdir -p "$logs"
+  timings="$out/timings.tsv"
+  [[ -f "$timings" && -z "$force" ]] || printf 'stage\tseconds\n' > "$timings"
+  trap pl_cleanup EXIT
+  trap 'pl_cleanup; trap - EXIT; exit 130' INT
+  trap 'pl_cleanup; trap - EXIT; exit 143' TERM
+  echo "== ${PIPELINE_NAME} --preset $preset --env $env: methods $methods; models per seed:" \
+    "$NEEDED; out $out" >&2
+
+  results=()
+  stages_run=0
+  local e n=0
+  for e in $envs; do n=$((n + 1)); done
+  for e in $envs; do
+    if (( n > 1 )); then prefix="$e: "; pl_env_pipeline "$e" "$out/$e"
+    else prefix=""; pl_env_pipeline "$e" "$out"; fi
+  done
+
+  # The report is redone when a stage ran or its inputs changed (--methods, --seeds ...).
+  local inputs="$out/report.inputs"
+  if [[ -n "$force" ]] || (( stages_run > 0 )) || [[ ! -f "$out/report/summary.json" ]] ||
+     [[ "$(printf '%s\n' "${results[@]}")" != "$(cat "$inputs" 2>/dev/null)" ]]; then
+    stage report "$DOPPLER" report "${results[@]}" -o "$out/report" --paper --force
+    printf '%s\n' "${results[@]}" > "$inputs"
+  else
+    echo "-- skip: report/ is up to date" >&2
+  fi
+  echo "== done: report $out/report/report.md, summary $out/report/summary.json" >&2
+  local v
+  for v in "$out"/seed-*/rollout-*.zarr.videos "$out"/*/seed-*/rollout-*.zarr.videos; do
+    [[ -d "$v" ]] && echo "   videos: $v" >&2
+  done
+  echo "   timings: $timings" >&2
+}

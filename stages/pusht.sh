@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The PushT pipeline of DOPPLER (Table II), end to end, from the subcommands:
+#   collect -> label -> closure of the 30 TRAIN Until tasks -> (per seed) the models the
+#   methods need -> plan (train + test tasks, per method) -> rollout (nominal and --perturb,
+#   which carries the block) -> report (satisfaction and push score).
+#   stages/pusht.sh --preset small --seeds "0 1 2" --methods all
+# The stages and flags are stages/lib/pipeline.sh's (shared with maze2d.sh and quadruped.sh).
+set -euo pipefail
+
+PIPELINE_NAME=pusht.sh
+PIPELINE_DESCRIPTION="The PushT pipeline of DOPPLER (Table II): collect -> label -> closure of the
+train tasks -> per seed: models -> plan (train + test tasks, per method) -> rollout (nominal,
+--perturb) -> report."
+PIPELINE_ENVS="pusht"
+PIPELINE_DEFAULT_ENV=pusht
+PIPELINE_METHODS_ALL="doppler doppler-iid diffusion-policy ltldog-s ltldog-r"
+
+# Preset values, keyed by PRESET or ENV/PRESET (the latter wins); flags override them.
+declare -gA COLLECT_STEPS=([tiny]=3000 [small]=200000 [paper]=200000)
+declare -gA STARTS=([tiny]=1 [small]=10 [paper]=10)
+declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
+                    [paper]="doppler doppler-iid")
+# Horizons of RUN/plan.pt (ltldog-s / ltldog-r) and RUN/policy.pt (diffusion-policy: Diffusion
+# Policy's 16-step action chunks); to be finalized with the baselines.
+# Collected episodes are independent resets (not one stream), so the plan horizon must fit
+# inside one: PushT episodes run up to 300 steps, the quadruped's up to 600.
+declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
+declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
+declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
+declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+# Diffusion Policy's PushT episode limit (300 steps): a satisfied episode runs on pushing, so
+# the 50-option default would run every one to 1,550 steps.
+declare -gA PLAN_FLAGS=([tiny]="--max-options 4" [small]="--max-steps 300" [paper]="--max-steps 300")
+declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
+# Extra task files planned beside train/test, e.g. the avoidance set (report split 'all'):
+#   PUSHT_EXTRA_TASKS="$TASKS_DIR/pusht-avoid.txt"
+PUSHT_EXTRA_TASKS=${PUSHT_EXTRA_TASKS:-}
+
+TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
+domain_tasks() {  # ENV DIR: all 36 Until formulas over p0..p3, 30 train / 6 test
+  TRAIN_TASKS="$TASKS_DIR/pusht-until-train.txt"
+  EVAL_TASKS=("$TRAIN_TASKS" "$TASKS_DIR/pusht-until-test.txt")
+  local f
+  for f in $PUSHT_EXTRA_TASKS; do EVAL_TASKS+=("$f"); done
+}
+
+source "$(dirname "${BASH_SOURCE[0]}")/lib/pipeline.sh"
+# Sourced (stages/cluster/ reads the domain's tables and task files), it only declares them.
+if [[ "${BASH_SOURCE[0]}" == "$0" ]]; then pipeline_main "$@"; fi

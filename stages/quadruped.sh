@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# The quadruped pipeline of DOPPLER (Table III), end to end, from the subcommands, per room:
+#   collect -> label -> closure of the room's 36 Until tasks -> (per seed) the models the
+#   methods need -> plan the paper's task of the room (per method) -> rollout (nominal,
+#   --perturb and, with --control-noise X, actuation noise) -> one report over both rooms.
+#   stages/quadruped.sh --preset small --seeds "0 1 2" --control-noise 0.1
+#   stages/quadruped.sh --preset tiny --env quadruped-lab --out /tmp/q
+# The paper's tasks: lab ~table U (screen & (~kitchen U door)), office
+# ~door U (corridor & (~table U seat)). They are among the room's 36 training formulas (the
+# paper trains on sampled tasks and runs these on the robot); the report lists them as 'all'.
+# The stages and flags are stages/lib/pipeline.sh's (shared with maze2d.sh and pusht.sh).
+set -euo pipefail
+
+PIPELINE_NAME=quadruped.sh
+PIPELINE_DESCRIPTION="The quadruped pipeline of DOPPLER (Table III), per room (lab, office): collect ->
+label -> closure of the room's tasks -> per seed: models -> plan the paper's task of the room
+(per method) -> rollout (nominal, --perturb, --control-noise) -> one report over the rooms.
+With --env both (the default) each room's run goes to DIR/quadruped-lab/, DIR/quadruped-office/."
+PIPELINE_ENVS="both quadruped-lab quadruped-office"
+PIPELINE_DEFAULT_ENV=both
+PIPELINE_METHODS_ALL="doppler doppler-iid ltldog-s"
+PIPELINE_CONTROL_NOISE=1
+
+# Preset values, keyed by PRESET or ENV/PRESET (the latter wins); flags override them.
+declare -gA COLLECT_STEPS=([tiny]=3000 [small]=200000 [paper]=200000)
+# The paper ran each task 20 times on the robot (95% = 19/20).
+declare -gA STARTS=([tiny]=1 [small]=20 [paper]=20)
+declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
+                    [paper]="doppler doppler-iid")
+# Collected episodes are independent resets (not one stream), so the plan horizon must fit
+# inside one: PushT episodes run up to 300 steps, the quadruped's up to 600.
+declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
+declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
+declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
+declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
+declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
+declare -gA PAPER_TASK=(
+  [quadruped-lab]="~table U (screen & (~kitchen U door))"
+  [quadruped-office]="~door U (corridor & (~table U seat))"
+)
+
+TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
+domain_envs() {  # --env both -> both rooms
+  if [[ $1 == both ]]; then echo "quadruped-lab quadruped-office"; else echo "$1"; fi
+}
+domain_tasks() {  # ENV DIR: closure of the room's file; the paper's task, taken from it
+  local env=$1 dir=$2
+  TRAIN_TASKS="$TASKS_DIR/$env.txt"
+  grep -qxF -- "${PAPER_TASK[$env]}" "$TRAIN_TASKS" ||
+    pl_fail "the paper's task '${PAPER_TASK[$env]}' is not in $TRAIN_TASKS"
+  mkdir -p "$dir/tasks"
+  local task="$dir/tasks/$env-paper.txt"
+  local text
+  text=$(printf '# the paper'"'"'s %s task (from %s)\n%s\n' "${env#quadruped-}" \
+    "data/tasks/$env.txt" "${PAPER_TASK[$env]}")
+  [[ -f "$task" && "$(cat "$task")" == "$text" ]] || printf '%s\n' "$text" > "$task"
+  EVAL_TASKS=("$task")
+}
+
+source "$(dirname "${BASH_SOURCE[0]}")/lib/pipeline.sh"
+# Sourced (stages/cluster/ reads the domain's tables and task files), it only declares them.
+if [[ "${BASH_SOURCE[0]}" == "$0" ]]; then pipeline_main "$@"; fi
