@@ -5,7 +5,12 @@
    ``doppler-iid``; median and 90th percentile of repeated calls. Also a batch of 64 states
    (one sampler and one critic call for 64 x M options), the per-step cost of batched
    evaluation.
-2. **Episodes per minute** of batched evaluation in planning mode (no simulator) and rollout
+2. **Every method** of the paper's tables (``--all-methods``): one decision from one state, one
+   thread, with models of the small preset's shapes: option methods (M = 4) on the option model
+   and critic, the long-horizon baselines on a plan model of horizon 256 (dim 16; the
+   regressor dim 8), diffusion-policy on a 16-step policy. An open-loop method decides once per
+   episode, so its one decision is its whole planning cost.
+3. **Episodes per minute** of batched evaluation in planning mode (no simulator) and rollout
    mode (MuJoCo, tracking controller), 64 episodes of Maze2d-medium training tasks at two batch
    sizes, one thread. With untrained weights (the default) no task is ever decided, so every
    episode runs to the step limit (50 options): the worst case. With ``--models RUN/`` the
@@ -70,6 +75,66 @@ def random_models(horizon: int = 32) -> Models:
                                      content_hash=None, path=path),
         "critic": LoadedCritic(critic=critic, env_id=ENV, env_spec={}, training={},
                                content_hash=None, path=path)})
+
+
+def all_method_models(option: Models, plan_horizon: int = 256) -> Models:
+    """``option`` plus freshly initialized plan (H = plan_horizon), regressor and policy
+    (H = 16) models of the small preset's shapes."""
+    from doppler_cli.models.checkpoint import LoadedDiffusion
+    from doppler_cli.models.diffusion import DiffusionConfig, build_model
+    from doppler_cli.models.regressor import (
+        LoadedRegressor,
+        RegressorConfig,
+        SatisfactionRegressor,
+    )
+
+    base = option["diffusion"]
+    norm = base.model.normalizer
+    cfg = base.model.config
+    props = tuple(option["critic"].critic.config.propositions)
+    path = Path("<random>")
+
+    def diffusion(h: int) -> LoadedDiffusion:
+        c = DiffusionConfig(obs_dim=cfg.obs_dim, act_dim=cfg.act_dim, horizon=h,
+                            n_diffusion_steps=cfg.n_diffusion_steps, dim=16, dim_mults=(1, 2, 4))
+        return LoadedDiffusion(model=build_model(c, norm).eval(), env_id=ENV, env_spec={},
+                               training={}, content_hash=None, path=path)
+
+    plan = diffusion(plan_horizon)
+    reg = SatisfactionRegressor(RegressorConfig(
+        obs_dim=cfg.obs_dim, act_dim=cfg.act_dim, horizon=plan_horizon,
+        n_diffusion_steps=cfg.n_diffusion_steps, propositions=props, dim=8,
+        dim_mults=(1, 2, 4, 8)), norm).eval()
+    regressor = LoadedRegressor(model=reg, plan={"content_hash": None,
+                                                 "horizon": plan_horizon,
+                                                 "n_diffusion_steps": cfg.n_diffusion_steps},
+                                env_id=ENV, env_spec={}, training={}, content_hash=None,
+                                path=path)
+    return Models(loaded={**option.loaded, "plan": plan, "regressor": regressor,
+                          "policy": diffusion(16)})
+
+
+def bench_all_methods(models: Models, repeats: int) -> list[dict[str, Any]]:
+    from doppler_cli.ltl import parse
+    from doppler_cli.planning.methods import method_names
+
+    phi = parse("~p2 U (p5 & (~p3 U p0))")
+    state = np.array([[1.0, 1.0, 0.0, 0.0]])
+    rows = []
+    for name in method_names():
+        method = get_method(name)
+        settings = method.settings(4, 0.5)
+        gen = torch.Generator().manual_seed(0)
+
+        def call(method=method, settings=settings, gen=gen) -> None:
+            method.decide(models, state, [phi], settings, gen)
+
+        slow = name.startswith("ltldog")  # up to 10 guided passes per denoising step
+        med, p90 = _time(call, max(3, repeats // 10) if slow else repeats)
+        rows.append({"method": name, "open_loop": method.open_loop,
+                     "horizon": method.horizon(models), "median_ms": 1e3 * med,
+                     "p90_ms": 1e3 * p90})
+    return rows
 
 
 def _time(fn, repeats: int) -> tuple[float, float]:
@@ -138,6 +203,8 @@ def main() -> None:
     ap.add_argument("--models", default=None, help="run folder with diffusion.pt, critic.pt")
     ap.add_argument("--quick", action="store_true", help="fewer repeats and episodes")
     ap.add_argument("--episodes", type=int, default=None, help="episodes per evaluation run")
+    ap.add_argument("--all-methods", action="store_true",
+                    help="only the one-decision latency of every registered method")
     args = ap.parse_args()
     torch.set_num_threads(1)
     repeats = 10 if args.quick else 30
@@ -149,6 +216,14 @@ def main() -> None:
     print(f"# bench/plan.py: {platform.machine()}, {os.cpu_count()} CPUs, torch "
           f"{torch.__version__}, 1 thread, load average {load:.1f}, models "
           f"{args.models or 'random (small preset sizes)'}\n")
+    if args.all_methods:
+        print("| method | open loop | rows planned | median | p90 |")
+        print("|---|---|---:|---:|---:|")
+        for r in bench_all_methods(all_method_models(models), repeats):
+            print(f"| {r['method']} | {'yes' if r['open_loop'] else 'no'} | {r['horizon']} | "
+                  f"{r['median_ms']:.1f} ms | {r['p90_ms']:.1f} ms |")
+        print(f"\nload average at the end: {os.getloadavg()[0]:.1f}")
+        return
     print("| method | states | M | median | p90 | per state |")
     print("|---|---:|---:|---:|---:|---:|")
     for r in bench_decision(models, repeats):

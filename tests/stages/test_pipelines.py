@@ -168,18 +168,6 @@ def test_help_explains_every_flag(script):
 
 
 @needs_doppler
-def test_ltldog_r_needs_train_regressor(tmp_path):
-    """ltldog-r's regressor comes from `doppler train-regressor`: without that command the
-    pipeline refuses at once (exit 2), before collecting anything."""
-    if doppler("train-regressor", "--help").code == 0:
-        pytest.skip("this doppler has train-regressor")
-    r = run(["bash", ROOT / "stages" / "maze2d.sh", "--out", tmp_path / "x", "--methods",
-             "doppler ltldog-r"])
-    assert r.code == 2 and "train-regressor" in r.err, r.err
-    assert not (tmp_path / "x").exists()
-
-
-@needs_doppler
 def test_a_failing_stage_stops_the_run_loudly(tmp_path):
     """5 steps of data hold no 8-step training window: train-diffusion refuses (exit 2), the
     pipeline stops there with its exit code and names the stage; nothing after it runs."""
