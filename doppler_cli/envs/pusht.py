@@ -382,6 +382,11 @@ class PushTEnv(Env):
         raise RuntimeError("no free position found")
 
     # ---------------------------------------------------------------- drawing
+    def world_to_pixel(self, xy: np.ndarray) -> np.ndarray:
+        """World points (N, 2) -> pixel (col, row) floats of ``render()``'s image: the mapping
+        it draws with (pixel centres at integer coordinates, as OpenCV's)."""
+        return np.asarray(xy, dtype=np.float64).reshape(-1, 2) * (self.render_size / WS)
+
     def render(self) -> np.ndarray:
         """Top-down RGB frame (render_size^2): white table, grey walls, the goal T in light
         green, regions as translucent circles, the block in light slate grey, the agent in
@@ -391,7 +396,8 @@ class PushTEnv(Env):
         img = np.full((n, n, 3), WHITE, dtype=np.uint8)
 
         def px(points: np.ndarray) -> np.ndarray:
-            return np.round(np.asarray(points) * k * (1 << _SHIFT)).astype(np.int32)
+            pix = self.world_to_pixel(points)
+            return np.round(pix * (1 << _SHIFT)).astype(np.int32).reshape(np.shape(points))
 
         lw = max(1, round(4 * k))
         for a, b in (((5, 506), (5, 5)), ((5, 5), (506, 5)), ((506, 5), (506, 506)),

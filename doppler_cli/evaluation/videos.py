@@ -8,6 +8,10 @@ across a teleport), the landing sites of perturbations so far (crosses),
 and a title with the task, the formula still to satisfy and the step. The right half is
 ``env.render()`` after restoring the stored sim state of the step (MuJoCo's top camera for
 Maze2d), so the video shows what the simulator did, re-rendered from the results.
+
+The schematic is taken from the env after that same restore, every frame: a scene may hold
+moving parts (PushT's block), and ``env.schematic()`` describes the env's *current* state, so
+a schematic taken once before the loop would show whatever state the env was left in.
 """
 
 from __future__ import annotations
@@ -76,7 +80,8 @@ def episode_frames(env: Env, obs: np.ndarray, sim_state: np.ndarray | None,
     rows = list(range(0, n, step))
     if rows[-1] != n - 1:
         rows.append(n - 1)
-    sch = env.schematic()
+    has_state = sim_state is not None and sim_state.shape[1] > 0
+    sch = env.schematic()  # used as is only when there is no state to restore
     landed = [t + 1 for t in np.flatnonzero(perturbed) if t + 1 < n]
     from .figures import stage_segments, stages_of
 
@@ -94,13 +99,16 @@ def episode_frames(env: Env, obs: np.ndarray, sim_state: np.ndarray | None,
         if title:
             lines.insert(0, title)
         pts = [obs[s] for s in landed if s <= t]
+        if has_state:
+            # Restore first, then describe: both panels show the scene at row t.
+            env.set_sim_state(sim_state[t])
+            sch = env.schematic()
         scene = draw_schematic(sch, trajectories=stage_segments(
             obs[: t + 1], labels, perturbed, phi0, props, stage=stage), roles=roles,
                                highlight=true_now, size=size,
                                points=[(np.asarray(pts), (200, 0, 200))] if pts else ())
         frame = np.concatenate([header(lines, scene.shape[1]), scene], axis=0)
-        if camera and sim_state is not None and sim_state.shape[1] > 0:
-            env.set_sim_state(sim_state[t])
+        if camera and has_state:
             frame = compose([frame, env.render()], height=frame.shape[0])
         yield frame
 

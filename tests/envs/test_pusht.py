@@ -394,3 +394,106 @@ def test_perturbation_carries_the_block_even_with_the_agent_in_a_region():
     assert event.source == (150.0, 120.0) and event.target == tuple(new[2:4])
     assert event.near is None  # the regions are the agent's: no "near" for the block
     np.testing.assert_array_equal(runs[1][0], new)  # seeded
+
+
+# ------------------------------------------------------------- views agree with the state
+# The T's area centroid in the block frame, from DP's two rectangles (bar 120 x 30 at y 0..30,
+# stem 30 x 90 at y 30..120); not geom.COG, which is DP's mean of the two pieces' centroids.
+_AREA_CENTROID = (0.0, (3600.0 * 15.0 + 2700.0 * 75.0) / 6300.0)
+_BLOCK_RGB = (119, 136, 153)
+
+
+def _colour_centroid(img: np.ndarray, rgb, tol: int = 6) -> tuple[np.ndarray, int]:
+    """Mean (col, row) of the pixels within ``tol`` of ``rgb``, and their count."""
+    mask = np.abs(img.astype(np.int16) - np.asarray(rgb, np.int16)).max(axis=2) <= tol
+    rows, cols = np.nonzero(mask)
+    return np.array([cols.mean(), rows.mean()]) if len(rows) else np.full(2, np.nan), len(rows)
+
+
+def _block_centroid_world(obs: np.ndarray) -> np.ndarray:
+    return geom.transform(np.array([_AREA_CENTROID]), (obs[2], obs[3], obs[4]))[0]
+
+
+def _schematic_block_rgb() -> np.ndarray:
+    from doppler_cli.envs.schematic import BACKGROUND, REGION_ALPHA
+
+    # A filled schematic polygon is the colour blended into the background (see _blend).
+    return (REGION_ALPHA * np.asarray(_BLOCK_RGB, float)
+            + (1 - REGION_ALPHA) * np.asarray(BACKGROUND, float)).astype(np.uint8)
+
+
+# Starts (agent xy, block xy, angle) and a push direction: the block stays clear of the goal T,
+# the regions and their labels (the schematic blends them, the camera draws labels on top).
+_PUSHES = [
+    ((100.0, 60.0, 100.0, 90.0, 0.3), (0.0, 1.0)),  # agent above the bar, pushing down
+    ((420.0, 468.0, 420.0, 430.0, 2.8), (0.0, -1.0)),  # T upside down, pushed up
+]
+
+
+def _push(start, direction, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """obs (n + 1, 5) and sim states (n + 1, 10) of ``n`` steps pushing along ``direction``."""
+    env = PushTEnv()
+    obs = [env.reset(options={"state": list(start)})[0]]
+    states = [env.get_sim_state()]
+    for _ in range(n):
+        obs.append(env.step(obs[-1][:2] + 40.0 * np.asarray(direction))[0])
+        states.append(env.get_sim_state())
+    return np.array(obs), np.array(states)
+
+
+@pytest.mark.parametrize("start, direction", _PUSHES)
+@pytest.mark.parametrize("size", [512, 200])
+def test_render_and_schematic_draw_the_block_at_its_state(start, direction, size):
+    """After set_sim_state (into a fresh env, whose own state is elsewhere) and after pushes,
+    the camera image's and the schematic's block sit at the obs pose, which is pymunk's."""
+    from doppler_cli.envs.schematic import draw_schematic, world_to_pixel
+
+    _, states = _push(start, direction, 5)
+    assert np.abs(states[-1][4:6] - states[0][4:6]).max() > 30.0  # the block moved
+
+    env = PushTEnv(render_size=size)  # its state is the default one, not the episode's
+    scale = size / 512.0
+    for state in states[[0, 2, 5]]:
+        obs = env.set_sim_state(state)
+        body = env._block
+        assert (body.position.x, body.position.y) == pytest.approx((obs[2], obs[3]), abs=1e-9)
+        assert body.angle % (2 * math.pi) == pytest.approx(obs[4], abs=1e-9)
+        want = _block_centroid_world(obs)
+
+        got, n = _colour_centroid(env.render(), _BLOCK_RGB)
+        assert n > 0.75 * geom.AREA * scale**2  # the whole T, not a sliver
+        np.testing.assert_allclose(got, env.world_to_pixel(want)[0], atol=1.5)
+
+        sch = env.schematic()
+        block = dict((p[0], p[1]) for p in sch.polygons)["block"]
+        np.testing.assert_allclose(block, geom.outline((obs[2], obs[3], obs[4])), atol=1e-9)
+        got, n = _colour_centroid(draw_schematic(sch, size=size), _schematic_block_rgb(), 3)
+        assert n > 0.5 * geom.AREA * scale**2  # less its 2 px outline
+        np.testing.assert_allclose(got, world_to_pixel(sch, want, size)[0], atol=1.5)
+
+
+def test_episode_video_panels_show_the_block_of_each_row():
+    """The rollout video (evaluation.videos): in every frame the schematic (left) and the camera
+    (right) both draw the block where that row's obs has it, though the env starts elsewhere
+    (the schematic used to be taken once, before any row's state was restored)."""
+    from doppler_cli.envs.schematic import world_to_pixel
+    from doppler_cli.evaluation.videos import episode_frames, header
+
+    obs, sim = _push(*_PUSHES[1], 4)
+    env = PushTEnv()
+    size = 240
+    frames = list(episode_frames(env, obs, sim, env.label(obs), np.zeros(len(obs), np.uint8),
+                                 "F p0", size=size))
+    assert len(frames) == len(obs)
+    top = header(["x"], size).shape[0]  # always 4 lines high
+    sch = env.schematic()
+    for frame, o in zip(frames, obs, strict=True):
+        want = _block_centroid_world(o)
+        got, n = _colour_centroid(frame[top:top + size, :size], _schematic_block_rgb(), 3)
+        assert n > 0.5 * geom.AREA * (size / 512.0) ** 2
+        np.testing.assert_allclose(got, world_to_pixel(sch, want, size)[0], atol=2.0)
+        # The camera, right of compose's 4 px gap, scaled to the frame's height.
+        k = frame.shape[0] / env.render_size
+        got, n = _colour_centroid(frame[:, size + 4:], _BLOCK_RGB)
+        assert n > 0.75 * geom.AREA * k**2
+        np.testing.assert_allclose(got, env.world_to_pixel(want)[0] * k, atol=2.0)
