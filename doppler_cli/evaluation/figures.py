@@ -114,11 +114,18 @@ def trajectory_figure(group: Group, path: Path) -> bool:
         plt = _plt()
         cols = min(3, len(picks))
         rows = -(-len(picks) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 5.0 * rows), squeeze=False)
+        # at least 8 inches wide so the two-line suptitle fits over a single panel
+        fig, axes = plt.subplots(rows, cols, figsize=(max(4.2 * cols, 8.0), 5.0 * rows),
+                                 squeeze=False)
         for ax in axes.flat:
             ax.axis("off")
         for ax, (rs, i) in zip(axes.flat, picks, strict=False):
             ep = rs.episode(i)
+            if "sim_state" in ep and len(ep["sim_state"]):
+                # Scenes with moving parts (PushT's block) are drawn as the episode left them;
+                # a fresh env's schematic would show its default pose.
+                env.set_sim_state(np.asarray(ep["sim_state"][-1], dtype=np.float64))
+                sch = env.schematic()
             task = parse(str(rs.meta["formula"][i]), props)
             landed = [int(t) + 1 for t in np.flatnonzero(ep["perturbed"])
                       if int(t) + 1 < len(ep["obs"])]

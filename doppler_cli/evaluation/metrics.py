@@ -107,8 +107,10 @@ class ResultSet:
 
             if len(self.parts) == 1:
                 with open_dataset(self.parts[0]) as ds:
-                    self._arrays = {n: np.array(ds[n]) for n in (
-                        "data/obs", "data/labels", "data/perturbed", "meta/episode_ends")}
+                    names = ["data/obs", "data/labels", "data/perturbed", "meta/episode_ends"]
+                    if "data/sim_state" in ds:  # figures draw moving parts from it
+                        names.append("data/sim_state")
+                    self._arrays = {n: np.array(ds[n]) for n in names}
             else:
                 self._arrays = concat_datasets(self.parts)
         return self._arrays
@@ -118,8 +120,11 @@ class ResultSet:
         ends = a["meta/episode_ends"]
         lo = int(ends[i - 1]) if i else 0
         hi = int(ends[i])
-        return {"obs": a["data/obs"][lo:hi], "labels": a["data/labels"][lo:hi],
-                "perturbed": a["data/perturbed"][lo:hi]}
+        ep = {"obs": a["data/obs"][lo:hi], "labels": a["data/labels"][lo:hi],
+              "perturbed": a["data/perturbed"][lo:hi]}
+        if "data/sim_state" in a:
+            ep["sim_state"] = a["data/sim_state"][lo:hi]
+        return ep
 
 
 def load_results(paths: Iterable[str | os.PathLike[str]]) -> list[ResultSet]:
