@@ -63,10 +63,17 @@ def condition_of(rollout: Mapping[str, Any] | None) -> str:
 
 
 def method_label(method: str, settings: Mapping[str, Any]) -> str:
-    """``doppler``, or ``doppler (m=8)`` when settings differ from the deployment defaults."""
-    diff = {k: v for k, v in settings.items()
-            if k in DEFAULT_SETTINGS and v != DEFAULT_SETTINGS[k]
-            and not (method == "doppler-iid" and k == "zeta")}
+    """``doppler``, or ``doppler (m=8)`` when settings differ from the method's own deployment
+    defaults (what ``plan`` records without flags: a baseline's fixed settings, such as
+    diffuser's m = 1, are not a variant)."""
+    from doppler_cli.errors import InputError
+    from doppler_cli.planning.methods import get_method
+
+    try:
+        defaults = get_method(method).settings(DEFAULT_SETTINGS["m"], DEFAULT_SETTINGS["zeta"])
+    except InputError:  # results of a method this install does not know
+        defaults = dict(DEFAULT_SETTINGS)
+    diff = {k: v for k, v in settings.items() if k in defaults and v != defaults[k]}
     if not diff:
         return method
     return f"{method} ({', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in sorted(diff.items()))})"  # noqa: E501

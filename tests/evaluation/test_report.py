@@ -14,6 +14,7 @@ from doppler_cli.evaluation.metrics import group_metrics, load_results
 from doppler_cli.evaluation.report import build_report, write_report
 from doppler_cli.evaluation.roles import region_roles
 from doppler_cli.ltl import parse, progress
+from doppler_cli.planning.methods import get_method
 
 PROPS = [f"p{i}" for i in range(6)]
 
@@ -59,7 +60,8 @@ def fake_results(path, method: str, seed: int, episodes: list[tuple], *, perturb
     arrays["meta/replans"] = np.full(len(episodes), 3, np.int64)
     arrays["meta/perturbations"] = np.full(len(episodes), int(perturb), np.int64)
     attrs = {"env_id": "maze2d-medium", "propositions": PROPS, "method": method,
-             "settings": settings or {"m": 4, "zeta": 1.0},
+             # what `plan` records for the method without flags
+             "settings": settings or get_method(method).settings(4, 1.0),
              "rollout": {"perturb": {"count": 1} if perturb else None, "control_noise": 0.0}}
     write_dataset(path, arrays, attrs)
     return path
@@ -127,7 +129,8 @@ def test_episodes_given_twice_count_once(tmp_path, two_seeds):
 
 
 def test_groups_by_method_settings_and_condition(tmp_path, two_seeds):
-    extra = [fake_results(tmp_path / "iid.zarr", "doppler-iid", 0, SEED0),
+    extra = [fake_results(tmp_path / "iid.zarr", "doppler-iid", 0, SEED0,
+                          settings={"m": 4, "zeta": 0.0}),  # as plan records doppler-iid
              fake_results(tmp_path / "pert.zarr", "doppler", 0, SEED0, perturb=True),
              fake_results(tmp_path / "m8.zarr", "doppler", 0, SEED0,
                           settings={"m": 8, "zeta": 1.0})]
@@ -135,6 +138,17 @@ def test_groups_by_method_settings_and_condition(tmp_path, two_seeds):
     labels = sorted((g.label, g.condition) for g in groups)
     assert labels == [("doppler", "nominal"), ("doppler", "perturbed"),
                       ("doppler (m=8)", "nominal"), ("doppler-iid", "nominal")]
+
+
+def test_a_baselines_fixed_settings_are_not_a_variant(tmp_path):
+    # diffuser plans once (m = 1, no diversity): that is the method, not "diffuser (m=1)",
+    # so its row gets the paper's figures.
+    path = fake_results(tmp_path / "diffuser.zarr", "diffuser", 0, SEED0,
+                        settings={"m": 1, "zeta": 0.0})
+    (group,) = group_metrics(load_results([path]))
+    assert group.label == "diffuser"
+    report = build_report([group], paper=True)
+    assert "15.0 ± 0.7 / 13.4 ± 0.6" in report.tables[0].rows[0][-1]
 
 
 def test_table_one_layout_and_the_paper_column(two_seeds):
