@@ -238,9 +238,14 @@ class LoadedRegressor(LoadedCheckpoint):
 
     @property
     def trained_with(self) -> dict[str, str | None]:
-        """``{role: content hash}`` of the models this one is only valid with (for a generic
-        compatibility check in ``planning.methods.load_models``)."""
+        """``{role: content hash}`` of the models this one is only valid with."""
         return {"plan": self.plan.get("content_hash")}
+
+    def check_compatible(self, loaded: Mapping[str, Any]) -> None:
+        """``planning.methods.load_models``' hook: refuse a run folder whose plan model is
+        not this regressor's (:meth:`check_plan`)."""
+        if "plan" in loaded:
+            self.check_plan(loaded["plan"])
 
     def check_plan(self, plan: Any) -> None:
         """Refuse (InputError, exit 2) a plan model (a ``LoadedDiffusion``) other than the one

@@ -159,15 +159,12 @@ def load_models(run_dir: str | os.PathLike[str] | None, roles: Sequence[str], *,
 
 
 def _check_compatible(loaded: Mapping[str, Any]) -> None:
-    # A model trained on another (e.g. the regressor on its plan model) names that model's
-    # content hash; refuse a run folder that pairs it with a different one.
-    for role, model in loaded.items():
-        needs = getattr(model, "trained_with", None)
-        for other, want in (needs() if callable(needs) else needs or {}).items():
-            have = loaded[other].content_hash if other in loaded else None
-            if want and have and want != have:
-                raise InputError(f"{role} model was trained for {other} model {want}, not "
-                                 f"for {have}", path=str(model.path))
+    # A model only valid beside another one (the regressor beside the plan model it was
+    # trained on) checks the pairing itself, with the same check its method runs.
+    for model in loaded.values():
+        check = getattr(model, "check_compatible", None)
+        if check is not None:
+            check(loaded)
     if "diffusion" in loaded and "critic" in loaded:
         d, c = loaded["diffusion"], loaded["critic"]
         dc, cc = d.model.config, c.config
