@@ -184,6 +184,7 @@ def sample(
     scale_by_variance: bool = False,
     ps_steps: int = 0,
     ps_threshold: float = 0.0,
+    guide_on: str = "x0",
 ) -> Tensor:
     """M options for each start obs (B, obs_dim) (data units) -> (B, M, H, D).
 
@@ -193,7 +194,9 @@ def sample(
     (Diffuser; LTLDoG-R) instead of once after it; ``ps_steps`` >= 1 is LTLDoG-S's
     posterior-sampling update (up to K additions after an unguided reverse step, per sample
     until its objective exceeds ``ps_threshold``); ``scale_by_variance`` scales ``zeta_i`` by
-    the step's posterior variance.
+    the step's posterior variance. ``guide_on="xt"`` (with ``n_guide_steps``) hands the guide
+    the noisy ``x_i`` itself instead of the denoiser's ``x0_hat`` (LTLDoG-R's regressor is
+    trained on noisy trajectories).
     ``generator`` (on the model's device) makes the draw reproducible; ``normalized``
     returns [-1, 1] units instead of data units. ``callback(i, x_i, x0_hat)`` sees every
     reverse step's input and estimate (normalized, channels layout (B*M, D, H); for
@@ -209,6 +212,9 @@ def sample(
                          f"{ps_steps}")
     if n_guide_steps and ps_steps:
         raise ValueError("n_guide_steps and ps_steps are two guidance schemes: give one")
+    if guide_on not in ("x0", "xt") or (guide_on == "xt" and not n_guide_steps):
+        raise ValueError(f"guide_on must be 'x0' or 'xt' (the latter with n_guide_steps), got "
+                         f"{guide_on!r}")
     cfg = model.config
     n_steps = model.n_steps
     device = model.mask.device
@@ -279,9 +285,9 @@ def sample(
                 for _ in range(n_guide_steps):
                     x_req = x.detach().requires_grad_(True)
                     with torch.enable_grad():
-                        x0 = model.predict_x0(x_req, cond, feats=feats[i])
-                        view = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
-                        objective = guide(view, i)
+                        judged = (x_req if guide_on == "xt"
+                                  else model.predict_x0(x_req, cond, feats=feats[i]))
+                        objective = guide(_view(judged, b, m), i)
                         (g,) = torch.autograd.grad(objective.sum(), x_req)
                     g = _clean_grad(g, max_grad_norm)
                     x = model.inpaint(x.detach() + z * g, cond)

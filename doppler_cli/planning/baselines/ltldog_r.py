@@ -13,17 +13,12 @@ then the ordinary DDPM step from the moved ``x_i``; no guidance in the last ``of
 steps (the reference's ``t_stopgrad``), no scaling by the posterior variance
 (``scale_grad_by_std=False``), scale 50, K = 10 (the reference's maze2d settings).
 
-Why this module runs its own reverse loop rather than ``models.sampling.sample``'s guide
-hook: the hook (also with its ``n_guide_steps`` mode) evaluates the objective on the
-denoiser's clean estimate ``x0_hat(x_i)`` and differentiates through the denoiser. LTLDoG-R's
-regressor is trained on ``x_t ~ q(x_t | x_0)`` precisely so that it is evaluated on ``x_i``
-itself, without backpropagating through the denoiser; fed ``x0_hat`` it would be scoring
-inputs unlike any it was trained on. (Cost is similar either way on the small presets, H =
-384, one thread: 1.4 s per plan here, 2.5 s for the hook's 10 steps through the U-Net, 0.12 s
-unguided.) The loop below is ``sample``'s unguided loop
-(same helpers, same noise draws, same oneDNN choice) with that update inserted, and scale 0
-reproduces ``sample`` bit for bit (tested). Should the hook gain an "objective of x_i" mode,
-this collapses into one ``sample`` call.
+The regressor is evaluated on the noisy ``x_i`` itself (``sample(..., guide_on="xt")``),
+not on the denoiser's clean estimate ``x0_hat(x_i)`` as the other guides are: it is trained on
+``x_t ~ q(x_t | x_0)`` precisely so that it needs no backpropagation through the denoiser, and
+fed ``x0_hat`` it would score inputs unlike any it was trained on. (H = 384, one thread: 1.4 s
+per plan, against 2.5 s for 10 steps through the U-Net and 0.12 s unguided.) Scale 0 is
+``sample``'s unguided draw bit for bit (tested).
 
 Plans are executed open loop (planned once, tracked to the end, as the paper runs LTLDoG); a
 decision's score is the regressor's satisfaction probability σ(R(plan, 0, φ)) of the plan it
@@ -90,12 +85,7 @@ def regressor_guided_sample(
 
     from doppler_cli.ltl import parse
     from doppler_cli.models.rgcn import FormulaGraphs
-    from doppler_cli.models.sampling import (
-        _onednn,
-        _prefer_native_conv,
-        _step_features,
-        zeta_schedule,
-    )
+    from doppler_cli.models.sampling import sample
 
     cfg = model.config
     rc = regressor.config
@@ -110,54 +100,31 @@ def regressor_guided_sample(
         raise ValueError(f"got {len(formulas)} formulas for {start_obs.shape[0]} starts")
     if n_guide_steps < 0:
         raise ValueError(f"n_guide_steps must be >= 0, got {n_guide_steps}")
-    n_steps = model.n_steps
-    device = model.mask.device
-    zetas = zeta_schedule(float(scale), n_steps, off_last) if n_guide_steps else [0.0] * n_steps
-    guided = any(z != 0.0 for z in zetas)
-    b = start_obs.shape[0]
-    shape = (b, cfg.transition_dim, cfg.horizon)
-    coef1, coef2, std = model.coef1, model.coef2, model.std
     props = rc.propositions
     try:
         items = [parse(f, props) for f in formulas]
     except ValueError as exc:  # LTLSyntaxError: a proposition the model does not know
         raise InputError(f"ltldog-r: formula is not over the regressor's propositions "
                          f"{list(props)} ({exc})") from None
+    if not n_guide_steps or float(scale) == 0.0:
+        return sample(model, start_obs, 1, generator=generator, normalized=normalized)[:, 0]
 
-    native = _prefer_native_conv(model, b, device)
-    with torch.inference_mode(not guided), torch.no_grad(), _onednn(not native):
-        cond = model.start_condition(start_obs.to(device=device, dtype=torch.float32))
-        feats = _step_features(model, device)
-        emb = None
-        if guided:
-            number: dict[Formula, int] = {}
-            rows = [number.setdefault(f, len(number)) for f in items]
-            graph = FormulaGraphs(list(number), props, device=device).all()
-            emb = regressor.embed(graph)[torch.as_tensor(rows, dtype=torch.long, device=device)]
-        x = model.inpaint(torch.randn(shape, generator=generator, device=device), cond)
-        x0 = x
-        for i in reversed(range(n_steps)):
-            z = zetas[i]
-            if z != 0.0:
-                t = torch.full((b,), i, dtype=torch.long, device=device)
-                for _ in range(n_guide_steps):
-                    x_req = x.detach().requires_grad_(True)
-                    with torch.enable_grad():
-                        objective = F.logsigmoid(regressor.logits(x_req, t, emb))
-                        (g,) = torch.autograd.grad(objective.sum(), x_req)
-                    g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
-                    x = model.inpaint(x.detach() + z * g, cond)
-            x0 = model.predict_x0(x, cond, feats=feats[i])
-            if i == 0:
-                break  # as sample(): the t = 0 posterior mean is x0_hat itself
-            x = coef1[i] * x0 + coef2[i] * x
-            x.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
-            x = model.inpaint(x, cond)
-        out = x0.view(b, 1, cfg.transition_dim, cfg.horizon).transpose(2, 3)
-        if not normalized:
-            out = model.unnormalize(out)
-    out = out.contiguous() if guided else out.clone(memory_format=torch.contiguous_format)
-    return out[:, 0]
+    device = model.mask.device
+    b = start_obs.shape[0]
+    with torch.no_grad():
+        number: dict[Formula, int] = {}
+        rows = [number.setdefault(f, len(number)) for f in items]
+        graph = FormulaGraphs(list(number), props, device=device).all()
+        emb = regressor.embed(graph)[torch.as_tensor(rows, dtype=torch.long, device=device)]
+
+    def guide(view: torch.Tensor, i: int) -> torch.Tensor:
+        # the guide's (B, 1, H, D) view back to the regressor's channels layout (B, D, H)
+        t = torch.full((b,), i, dtype=torch.long, device=device)
+        return F.logsigmoid(regressor.logits(view[:, 0].transpose(1, 2), t, emb))
+
+    return sample(model, start_obs, 1, guide=guide, zeta=float(scale), off_last=off_last,
+                  n_guide_steps=n_guide_steps, guide_on="xt", generator=generator,
+                  normalized=normalized)[:, 0]
 
 
 @dataclass
