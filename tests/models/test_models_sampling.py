@@ -184,3 +184,30 @@ def test_diversity_guidance_spreads_a_trained_model(trained_tiny, starts_of):
     div = sample_diverse(model, start, 4, zeta=1.0, generator=_gen(5))
     d_iid, d_div = _mean_pairwise(iid, ch), _mean_pairwise(div, ch)
     assert d_div > 1.2 * d_iid, (d_iid, d_div)
+
+
+def test_a_guide_on_x_i_sees_the_noisy_sample_not_the_denoised_one():
+    model = _untrained()
+    start = torch.zeros(2, model.config.obs_dim)
+    seen: list[torch.Tensor] = []
+    inputs: list[torch.Tensor] = []
+
+    def guide(view: torch.Tensor, i: int) -> torch.Tensor:
+        seen.append(view.detach().clone())
+        return view.sum(dim=(2, 3))
+
+    def record(i: int, x: torch.Tensor, x0: torch.Tensor) -> None:
+        inputs.append(x.detach().clone())
+
+    sample(model, start, 1, guide=guide, zeta=0.0, off_last=0, n_guide_steps=1,
+           guide_on="xt", generator=_gen(), normalized=True)
+    assert not seen  # zeta 0: no guidance step at all
+    sample(model, start, 1, guide=guide, zeta=1e-9, off_last=0, n_guide_steps=1,
+           guide_on="xt", generator=_gen(), normalized=True, callback=record)
+    # with a vanishing step the guide's input is x_i itself, as the chain's callback sees it
+    first = seen[0][:, 0].transpose(1, 2)
+    assert torch.allclose(first, inputs[0], atol=1e-6)
+    with pytest.raises(ValueError, match="guide_on"):
+        sample(model, start, 1, guide=guide, guide_on="xt", generator=_gen())
+    with pytest.raises(ValueError, match="guide_on"):
+        sample(model, start, 1, guide=guide, n_guide_steps=1, guide_on="x_t", generator=_gen())
