@@ -102,8 +102,8 @@ def _stem(path: str) -> str:
                    "limit, 600 for maze2d-medium, 800 for maze2d-large).")
 @click.option("--batch", type=click.IntRange(min=1), default=64, show_default=True,
               help="Episodes planned together: one sampler call and one critic call per "
-                   "step for all of them. A chunk's sampling noise is drawn for the whole "
-                   "chunk, so keep --batch fixed to reproduce a stream.")
+                   "step for all of them. Each episode draws its noise from its own "
+                   "generator, so --batch changes speed, not results.")
 @device_options
 @seed_option
 @click.option("-o", "--output", default="-", show_default=True,

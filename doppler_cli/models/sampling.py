@@ -55,6 +55,9 @@ from torch import Tensor
 from .diffusion import OptionDiffusion
 
 Guide = Callable[[Tensor, int], Tensor]
+# One generator for the whole batch, or one per start state: with one per start, a start's M
+# options depend on its own generator only, not on which other starts share the batch.
+Noise = torch.Generator | Sequence[torch.Generator] | None
 
 # The reference deploys zeta = 1 with its own feature scaling; with these features zeta = 1
 # cost 3 points of wall-free Maze2d options and 0.5 keeps >= 98% with +68% pairwise spread
@@ -177,7 +180,7 @@ def sample(
     zeta: float | Sequence[float] = DEFAULT_ZETA,
     off_last: int = DEFAULT_OFF_LAST,
     max_grad_norm: float | None = None,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     normalized: bool = False,
     callback: Callable[[int, Tensor, Tensor], None] | None = None,
     n_guide_steps: int = 0,
@@ -197,7 +200,9 @@ def sample(
     the step's posterior variance. ``guide_on="xt"`` (with ``n_guide_steps``) hands the guide
     the noisy ``x_i`` itself instead of the denoiser's ``x0_hat`` (LTLDoG-R's regressor is
     trained on noisy trajectories).
-    ``generator`` (on the model's device) makes the draw reproducible; ``normalized``
+    ``generator`` (on the model's device) makes the draw reproducible; a sequence of B
+    generators draws start j's noise from generator j alone (a planner batching many episodes
+    gets the same options for an episode whatever else is in the batch); ``normalized``
     returns [-1, 1] units instead of data units. ``callback(i, x_i, x0_hat)`` sees every
     reverse step's input and estimate (normalized, channels layout (B*M, D, H); for
     visualizing the chain and for tests). The model should be in eval mode.
@@ -235,7 +240,7 @@ def sample(
         if m > 1:
             cond = cond.repeat_interleave(m, dim=0)
         feats = _step_features(model, device)
-        x = model.inpaint(torch.randn(shape, generator=generator, device=device), cond)
+        x = model.inpaint(_randn(shape, generator, device, b), cond)
         x0 = x
         cached: Tensor | None = None  # x0_hat of x at step i, when ps steps computed it
         for i in reversed(range(n_steps)):
@@ -255,7 +260,7 @@ def sample(
                 if i == 0:
                     break
                 nxt = coef1[i] * x0 + coef2[i] * x
-                nxt.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
+                nxt.add_(_randn(shape, generator, device, b), alpha=std[i])
                 nxt = model.inpaint(nxt, cond)
                 # judged at step i-1, where x_{i-1} is denoised next (the reference reuses
                 # step i's time embedding for this check)
@@ -307,7 +312,7 @@ def sample(
             if i == 0:
                 break  # Algorithm 2 returns the last x0_hat; the t = 0 posterior mean is x0_hat.
             x = coef1[i] * x0 + coef2[i] * x
-            x.add_(torch.randn(shape, generator=generator, device=device), alpha=std[i])
+            x.add_(_randn(shape, generator, device, b), alpha=std[i])
             if grad is not None:
                 x.add_(_clean_grad(grad, max_grad_norm), alpha=z)
             x = model.inpaint(x, cond)
@@ -319,12 +324,23 @@ def sample(
     return out.contiguous() if guided else out.clone(memory_format=torch.contiguous_format)
 
 
+def _randn(shape: tuple[int, int, int], generator: Noise, device: torch.device,
+           b: int) -> Tensor:
+    """Standard normal noise of ``shape`` (B*M rows, start-major) from ``generator``."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator, device=device)
+    if len(generator) != b:
+        raise ValueError(f"one generator per start: got {len(generator)} for {b} starts")
+    rows = (shape[0] // b, *shape[1:])
+    return torch.cat([torch.randn(rows, generator=g, device=device) for g in generator])
+
+
 def sample_iid(
     model: OptionDiffusion,
     start_obs: Tensor,
     m: int = 1,
     *,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     normalized: bool = False,
 ) -> Tensor:
     """M independent options per start (B, obs_dim) -> (B, M, H, D)."""
@@ -341,7 +357,7 @@ def sample_diverse(
     off_last: int = DEFAULT_OFF_LAST,
     relative: bool = True,
     max_grad_norm: float | None = None,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     normalized: bool = False,
 ) -> Tensor:
     """Diversity-guided batch sampling (Algorithm 2): M options per start -> (B, M, H, D)."""

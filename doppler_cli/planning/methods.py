@@ -38,6 +38,8 @@ from doppler_cli.ltl import Formula
 if TYPE_CHECKING:  # torch is imported where a method runs, not when the CLI starts
     import torch
 
+    from doppler_cli.models.sampling import Noise
+
 __all__ = [
     "MODEL_ROLES",
     "Decision",
@@ -215,7 +217,7 @@ class Method(ABC):
 
     @abstractmethod
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
-               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+               settings: Mapping[str, Any], generator: Noise) -> Decision:
         """Plans (N, H, D) for N states with their formulas, and their scores."""
 
 
@@ -227,13 +229,13 @@ class OptionMethod(Method):
     propose_fn: Callable[..., torch.Tensor] | None = None
 
     def propose(self, models: Models, start: torch.Tensor, settings: Mapping[str, Any],
-                generator: torch.Generator) -> torch.Tensor:
+                generator: Noise) -> torch.Tensor:
         """(n, obs_dim) -> (n, M, H, D) option trajectories in data units."""
         assert self.propose_fn is not None, f"{self.name}: no option proposer"
         return self.propose_fn(models["diffusion"].model, start, settings, generator)
 
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
-               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+               settings: Mapping[str, Any], generator: Noise) -> Decision:
         import torch
 
         from doppler_cli.models.critic import score
@@ -250,7 +252,7 @@ class OptionMethod(Method):
 
 
 def _diverse(model: Any, start: torch.Tensor, settings: Mapping[str, Any],
-             generator: torch.Generator) -> torch.Tensor:
+             generator: Noise) -> torch.Tensor:
     from doppler_cli.models.sampling import sample_diverse
 
     return sample_diverse(model, start, m=int(settings["m"]), zeta=float(settings["zeta"]),
@@ -258,7 +260,7 @@ def _diverse(model: Any, start: torch.Tensor, settings: Mapping[str, Any],
 
 
 def _iid(model: Any, start: torch.Tensor, settings: Mapping[str, Any],
-         generator: torch.Generator) -> torch.Tensor:
+         generator: Noise) -> torch.Tensor:
     from doppler_cli.models.sampling import sample_iid
 
     return sample_iid(model, start, m=int(settings["m"]), generator=generator)

@@ -27,10 +27,13 @@ a teleport's landing state counts like any other reached state.
 
 Batching: every episode of a chunk advances on the same clock, and at each step the episodes
 that need a decision are decided together -- ONE sampler call for (n states x M options) and
-ONE critic call. The chunk's sampling noise comes from one generator seeded by the chunk's
-episodes (their keys and seeds), so a chunk's results are a function of its episodes, the
-models, the settings and the seed: re-running a chunk (``rollout --resume``) reproduces it.
-Per-episode noise (actuation, perturbations) is drawn from each episode's own generator.
+ONE critic call. Every random draw of an episode comes from that episode's own generators,
+seeded by its key and seed: the sampler's noise (one torch generator per episode, handed to
+the sampler as one generator per start), actuation noise and perturbations. So an episode's
+result is a function of the episode, the models and the settings, not of which episodes
+share its batch: ``--batch`` changes speed, not results (up to floating-point differences
+of batched network kernels), and re-running any subset (``rollout --resume``, a shard) gives
+the same episodes.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ __all__ = [
 MODES = ("planning", "rollout")
 DEFAULT_MAX_OPTIONS = 50  # the paper's step limit: 50 options of k steps
 _NOISE_TAG = 0xC0DE
+_SAMPLING_TAG = 0x5A3D
 
 
 @dataclass(frozen=True)
@@ -175,10 +179,9 @@ def _stable_key(text: str) -> int:
     return zlib.crc32(text.encode("utf-8"))
 
 
-def chunk_seed(specs: Sequence[EpisodeSpec]) -> int:
-    """The sampling seed of a chunk: a function of its episodes' keys and seeds only."""
-    seq = np.random.SeedSequence([_NOISE_TAG, *[s.seed for s in specs],
-                                  *[_stable_key(s.key) for s in specs]])
+def sampling_seed(spec: EpisodeSpec) -> int:
+    """The seed of an episode's sampling noise: a function of its key and seed only."""
+    seq = np.random.SeedSequence([_SAMPLING_TAG, int(spec.seed), _stable_key(spec.key)])
     return int(seq.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
 
 
@@ -187,11 +190,11 @@ class _Live:
 
     __slots__ = ("spec", "obs", "rows", "actions", "labels", "perturbed", "sims", "phi",
                  "plan", "cursor", "since", "decisions", "scores", "events", "schedule",
-                 "rng", "phi_limit", "steps_limit", "done")
+                 "rng", "gen", "phi_limit", "steps_limit", "done")
 
     def __init__(self, spec: EpisodeSpec, obs: np.ndarray, sim: np.ndarray | None,
                  label: np.ndarray, phi: Formula, rng: np.random.Generator,
-                 perturb_steps: list[int]) -> None:
+                 gen: torch.Generator, perturb_steps: list[int]) -> None:
         self.spec = spec
         self.obs = obs
         self.rows = [obs]
@@ -208,6 +211,7 @@ class _Live:
         self.events: list[PerturbEvent] = []
         self.schedule = set(perturb_steps)
         self.rng = rng
+        self.gen = gen
         self.phi_limit: Formula | None = None
         self.steps_limit = 0
         self.done = False
@@ -251,8 +255,6 @@ def run_chunk(
             sigma_cache[key] = s
         return s
 
-    gen = torch.Generator(device=models.device)
-    gen.manual_seed(chunk_seed(specs))
     noise = config.control_noise
     pert = config.perturb if rollout else None
 
@@ -268,8 +270,9 @@ def run_chunk(
             [_NOISE_TAG, int(spec.seed), _stable_key(spec.key)]))
         steps = schedule(pert, perturb_rng(spec.seed, spec.key), config.episode_limit) \
             if pert is not None else []
+        gen = torch.Generator(device=models.device).manual_seed(sampling_seed(spec))
         ep = _Live(spec, np.asarray(obs, np.float64), sim, lab, progress(spec.formula,
-                   sigma(lab)), rng, steps)
+                   sigma(lab)), rng, gen, steps)
         ep.done = _stops(ep.phi, ep.obs, label_env)
         live.append(ep)
 
@@ -287,7 +290,7 @@ def run_chunk(
         if need:
             states = np.stack([live[i].obs for i in need])
             decision = method.decide(models, states, [live[i].phi for i in need],
-                                     specs[need[0]].settings, gen)
+                                     specs[need[0]].settings, [live[i].gen for i in need])
             for j, i in enumerate(need):
                 ep = live[i]
                 ep.plan = decision.plans[j]

@@ -100,6 +100,23 @@ def test_same_generator_same_samples():
                        sample_diverse(model, start, 4, generator=_gen(3)))
 
 
+@pytest.mark.parametrize("mode", ["iid", "diverse"])
+def test_one_generator_per_start_makes_each_start_independent_of_its_batch(mode):
+    model = _untrained()
+    starts = torch.tensor([[3.0, 4.0, 0.0, 0.0], [1.0, 2.0, 1.0, -1.0], [5.0, 6.0, 0.0, 0.0]])
+    draw = sample_iid if mode == "iid" else sample_diverse
+    together = draw(model, starts, 4, generator=[_gen(10 + j) for j in range(3)])
+    for j in range(3):
+        alone = draw(model, starts[j:j + 1], 4, generator=[_gen(10 + j)])
+        torch.testing.assert_close(together[j:j + 1], alone, atol=1e-5, rtol=0)
+    # a start's draw depends on its own generator, not on its neighbours'
+    swapped = draw(model, starts, 4, generator=[_gen(10), _gen(99), _gen(12)])
+    torch.testing.assert_close(swapped[[0, 2]], together[[0, 2]], atol=1e-5, rtol=0)
+    assert not torch.allclose(swapped[1], together[1], atol=1e-3)
+    with pytest.raises(ValueError, match="one generator per start"):
+        draw(model, starts, 4, generator=[_gen(0)])
+
+
 def test_logdet_gradient_matches_finite_differences():
     torch.manual_seed(0)
     x = torch.randn(2, 3, 5, 4, dtype=torch.float64, requires_grad=True)

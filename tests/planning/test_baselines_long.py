@@ -18,7 +18,7 @@ from doppler_cli.envs.registry import make
 from doppler_cli.ltl import parse, progress
 from doppler_cli.planning.methods import get_method, load_models
 from doppler_cli.planning.perturb import PerturbConfig
-from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, chunk_seed, run_episodes
+from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes, sampling_seed
 from doppler_cli.planning.starts import start_state
 
 ENV = "maze2d-medium"
@@ -191,8 +191,8 @@ def test_planning_mode_executes_the_one_plan_to_its_end(name, models, env):
     results = list(run_episodes(specs, method=method, models=models, config=config,
                                 mode="planning", make_env=lambda: make(ENV),
                                 act_dim=env.act_dim))
-    # the same decision, drawn from the chunk's generator as the planner draws it
-    gen = torch.Generator().manual_seed(chunk_seed(specs))
+    # the same decision, drawn from each episode's generator as the planner draws it
+    gen = [torch.Generator().manual_seed(sampling_seed(s)) for s in specs]
     states = np.stack([env.set_sim_state(s.start) for s in specs])
     phis = [progress(s.formula, set(np.array(env.region_spec.propositions)[lab.astype(bool)]))
             for s, lab in zip(specs, env.label(states), strict=True)]

@@ -81,6 +81,32 @@ def test_one_sampler_call_and_one_critic_call_per_batch(run_dir, monkeypatch, na
     assert np.allclose(d.plans[:, 0, 2:], states, atol=1e-5)  # options start at the state
 
 
+@pytest.mark.parametrize("name", ["doppler", "doppler-iid"])
+def test_an_episode_does_not_depend_on_the_batch_it_runs_in(run_dir, name):
+    from doppler_cli.envs.registry import make
+    from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes
+    from doppler_cli.planning.starts import start_states
+
+    method = get_method(name)
+    models = load_models(run_dir, method.requires, env_id=ENV)
+    env = make(ENV)
+    starts = start_states(env, "t", 3)
+    env.close()
+    specs = [EpisodeSpec(key=f"t#{j}", task="t", formula=parse("~p2 U p3"), start=s, seed=0,
+                         settings=method.settings(4, 1.0)) for j, s in enumerate(starts)]
+    h = models["diffusion"].model.config.horizon
+
+    def run(batch):
+        config = PlannerConfig(batch=batch, max_steps=24).resolve(h - 1, 600)
+        return list(run_episodes(specs, method=method, models=models, config=config,
+                                 mode="rollout", make_env=lambda: make(ENV), act_dim=2))
+
+    alone, together = run(1), run(3)
+    for a, b in zip(alone, together, strict=True):
+        assert a.verdict == b.verdict and a.decision_steps == b.decision_steps
+        np.testing.assert_allclose(a.obs, b.obs, atol=1e-4)
+
+
 def test_load_models_refuses_other_hashes_envs_and_folders(run_dir, tmp_path):
     models = load_models(run_dir, ("diffusion", "critic"), env_id=ENV)
     files = models.files

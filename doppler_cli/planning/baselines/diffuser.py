@@ -24,6 +24,8 @@ from doppler_cli.planning.methods import Decision, Method, Models, register
 if TYPE_CHECKING:
     import torch
 
+    from doppler_cli.models.sampling import Noise
+
 __all__ = ["DiffuserMethod", "LongHorizonMethod"]
 
 
@@ -44,7 +46,7 @@ class LongHorizonMethod(Method):
         return {"m": 1}
 
     def sample_plans(self, models: Models, start: torch.Tensor, formulas: Sequence[Formula],
-                     settings: Mapping[str, Any], generator: torch.Generator
+                     settings: Mapping[str, Any], generator: Noise
                      ) -> tuple[torch.Tensor, np.ndarray]:
         """(n, obs_dim) starts -> (n, H, D) plans in data units and their (n,) scores."""
         from doppler_cli.models.sampling import sample
@@ -53,7 +55,7 @@ class LongHorizonMethod(Method):
         return plans, np.full(len(plans), np.nan)
 
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
-               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+               settings: Mapping[str, Any], generator: Noise) -> Decision:
         import torch
 
         start = torch.as_tensor(np.asarray(states, dtype=np.float32), device=models.device)

@@ -35,7 +35,7 @@ from doppler_cli.ltl import Formula
 from doppler_cli.planning.methods import Decision, Method, Models, register
 
 if TYPE_CHECKING:  # torch is imported when the method runs, not when the CLI starts
-    import torch
+    from doppler_cli.models.sampling import Noise
 
 __all__ = ["ACTION_STEPS", "POLICY_HORIZON", "DiffusionPolicyMethod"]
 
@@ -76,7 +76,7 @@ class DiffusionPolicyMethod(Method):
                 "replan_every": ACTION_STEPS, "samples": 1}
 
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
-               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+               settings: Mapping[str, Any], generator: Noise) -> Decision:
         import torch
 
         from doppler_cli.models.sampling import sample_iid

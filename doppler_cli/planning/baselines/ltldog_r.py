@@ -44,6 +44,7 @@ if TYPE_CHECKING:  # torch is imported where the method runs, not when the CLI s
 
     from doppler_cli.models.diffusion import OptionDiffusion
     from doppler_cli.models.regressor import SatisfactionRegressor
+    from doppler_cli.models.sampling import Noise
 
 __all__ = ["DEFAULT_N_GUIDE_STEPS", "DEFAULT_OFF_LAST", "DEFAULT_SCALE", "LtldogRMethod",
            "regressor_guided_sample"]
@@ -74,7 +75,7 @@ def regressor_guided_sample(
     scale: float = DEFAULT_SCALE,
     n_guide_steps: int = DEFAULT_N_GUIDE_STEPS,
     off_last: int = DEFAULT_OFF_LAST,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     normalized: bool = False,
 ) -> torch.Tensor:
     """One plan per start (B, obs_dim) (data units) with its formula -> (B, H, D), guided by
@@ -147,7 +148,7 @@ class LtldogRMethod(LongHorizonMethod):
                 "n_guide_steps": int(self.n_guide_steps), "guide_off_last": int(self.off_last)}
 
     def sample_plans(self, models: Models, start: torch.Tensor, formulas: Sequence[Formula],
-                     settings: Mapping[str, Any], generator: torch.Generator
+                     settings: Mapping[str, Any], generator: Noise
                      ) -> tuple[torch.Tensor, np.ndarray]:
         """(n, obs_dim) starts -> (n, H, D) guided plans (data units) and σ(R(plan, 0, φ))."""
         plan, reg = models["plan"], models["regressor"]

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 
     from doppler_cli.envs.regions import RegionSpec
     from doppler_cli.models.ltl_score import LTLScore
+    from doppler_cli.models.sampling import Noise
 
 __all__ = ["DEFAULT_N_GUIDE_STEPS", "DEFAULT_SCALE", "LTLDoGSMethod", "ltl_guide"]
 
@@ -95,7 +96,7 @@ class LTLDoGSMethod(LongHorizonMethod):
         return _DEFAULT_TEMPERATURE
 
     def sample_plans(self, models: Models, start: torch.Tensor, formulas: Sequence[Formula],
-                     settings: Mapping[str, Any], generator: torch.Generator
+                     settings: Mapping[str, Any], generator: Noise
                      ) -> tuple[torch.Tensor, np.ndarray]:
         import torch
 

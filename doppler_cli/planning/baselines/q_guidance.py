@@ -41,6 +41,7 @@ if TYPE_CHECKING:  # torch is imported where the method runs, not when the CLI s
 
     from doppler_cli.models.critic import TwinCritic
     from doppler_cli.models.diffusion import OptionDiffusion
+    from doppler_cli.models.sampling import Noise
 
 __all__ = ["DEFAULT_Q_SCALE", "QGuidanceMethod", "q_guide"]
 
@@ -99,7 +100,7 @@ class QGuidanceMethod(OptionMethod):
                 "q_off_last": int(self.off_last)}
 
     def propose_for(self, models: Models, start: torch.Tensor, formulas: Sequence[Formula],
-                    settings: Mapping[str, Any], generator: torch.Generator) -> torch.Tensor:
+                    settings: Mapping[str, Any], generator: Noise) -> torch.Tensor:
         """(n, obs_dim) states with their formulas -> (n, M, H, D) Q-guided options (data
         units)."""
         from doppler_cli.models.sampling import sample
@@ -112,7 +113,7 @@ class QGuidanceMethod(OptionMethod):
                       generator=generator)
 
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
-               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+               settings: Mapping[str, Any], generator: Noise) -> Decision:
         import torch
 
         from doppler_cli.models.critic import score
