@@ -7,6 +7,7 @@ from doppler_cli.commands.collect import collect_command
 from doppler_cli.commands.diff import diff_command
 from doppler_cli.commands.label import label_command
 from doppler_cli.commands.ltl_sample import ltl_sample_command
+from doppler_cli.commands.merge import merge_command
 from doppler_cli.commands.plan import plan_command
 from doppler_cli.commands.report import report_command
 from doppler_cli.commands.rollout import rollout_command
@@ -25,6 +26,7 @@ COMMANDS = [
     train_regressor_command,
     plan_command,
     rollout_command,
+    merge_command,
     report_command,
     diff_command,
 ]

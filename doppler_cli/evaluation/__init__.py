@@ -1,2 +1,2 @@
 """Evaluation: metrics, report tables and figures (the critic map of ``train-critic
---preview`` lives in :mod:`.critic_map`)."""
+--preview`` lives in :mod:`.critic_map`, the merge of rollout shard parts in :mod:`.merge`)."""

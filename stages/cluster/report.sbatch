@@ -5,12 +5,10 @@
 #SBATCH --mem=16G
 #SBATCH --time=01:00:00
 # After every rollout array: merges each DIR/seed-S/rollout-*.parts/ into
-# DIR/seed-S/rollout-*.zarr (merge_parts.py: stream order, the unsharded run's bytes) and writes
+# DIR/seed-S/rollout-*.zarr (`doppler merge`: stream order, the unsharded run's bytes) and writes
 # the report over all of them to DIR/report/ (report.md, summary.json, figures).
 source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
 cl_load
-py=$(pl_doppler_python)
-[[ -n "$py" ]] || cl_die "cannot find the python of '$DOPPLER' (set DOPPLER_PYTHON)"
 results=()
 read -ra seeds_a <<< "$SEEDS"
 for seed in "${seeds_a[@]}"; do
@@ -18,8 +16,8 @@ for seed in "${seeds_a[@]}"; do
     for cond in $(cl_conditions); do
       name=$(cl_rollout_name "$method" "$cond")
       merged="$OUT/seed-$seed/$name.zarr"
-      [[ -e "$merged" ]] || cl_step "merge $name seed $seed" "$py" \
-        "$DOPPLER_ROOT/stages/cluster/merge_parts.py" "$OUT/seed-$seed/$name.parts" "$merged"
+      [[ -e "$merged" ]] || cl_step "merge $name seed $seed" "$DOPPLER" merge \
+        "$OUT/seed-$seed/$name.parts" -o "$merged"
       results+=("$merged")
     done
   done

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -130,10 +129,9 @@ def test_two_shards_at_once_into_one_folder(cluster, unsharded, tmp_path):
     assert sorted(x.name for x in (out / "data").iterdir()) == [
         "part-0000-of-0002.zarr", "part-0001-of-0002.zarr"]
     merged = tmp_path / "merged.zarr"
-    r = subprocess.run([sys.executable, ROOT / "stages" / "cluster" / "merge_parts.py", parts,
-                        merged], capture_output=True, text=True, env=stage_env())
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["episodes"] == 4
+    r = doppler("merge", parts, "-o", merged)
+    assert r.code == 0, r.err
+    assert json.loads(r.out)["episodes"] == 4
     assert doppler("diff", merged, unsharded).code == 0
 
 
