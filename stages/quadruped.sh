@@ -32,6 +32,11 @@ declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
+# Keep the critic at its preset budget (train-critic --preset small: 6000 steps): the lab task's
+# +1 lies ~11 options (9.3 m) and two stages away, and Q needs the steps to carry it back. Same
+# data, diffusion model and 20 starts: --critic-steps 2000 gave Q anti-correlated with progress
+# to the screen and 5% rollout satisfaction (the robot idled by the door), 6000 gave 100%
+# (perturbed 85%).
 declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -29,6 +29,7 @@ is *not* part of it: it is seeded by ``reset``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -52,6 +53,7 @@ from doppler_cli.envs.quadruped_scene import (
     WALL_THICKNESS,
     Room,
     make_room,
+    region_rgba,
     scene_xml,
 )
 from doppler_cli.errors import InputError
@@ -65,6 +67,7 @@ ACTION_HIGH = np.array([1.0, 0.5, 1.5])
 OBS_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate")
 ACTION_NAMES = ("vx_body", "vy_body", "yaw_rate")
 GRID_RES = 0.1
+RGB = tuple[int, int, int]
 # Tracking controller gains (1/s): position and heading errors against the planned next state.
 # Kept well under 1/tau so the lagged velocity loop does not oscillate.
 KP_POS = 2.0
@@ -135,6 +138,11 @@ class QuadrupedEnv(Env):
             scene_xml(self.room, show_regions=show_regions, timestep=TIMESTEP))
         self.data = mujoco.MjData(self.model)
         self._footprint_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "footprint")
+        # The region discs (absent with show_regions=False): recoloured per frame by render().
+        self._region_geoms = {
+            r.name: gid for r in self.region_spec.regions
+            if (gid := mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"region_{r.name}"))
+            >= 0}
         self._base_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "base")
         self._state_sig = int(mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS
                               | mujoco.mjtState.mjSTATE_QVEL | mujoco.mjtState.mjSTATE_WARMSTART)
@@ -326,9 +334,37 @@ class QuadrupedEnv(Env):
         self._mj.mj_forward(self.model, self.data)
         self.data.qacc_warmstart[:] = ws
 
-    def render(self, camera: str = "overview") -> np.ndarray:
+    def region_colors(self, roles: Mapping[str, str] | None = None) -> dict[str, RGB]:
+        """Each region's colour (RGB 0-255) exactly as ``schematic.draw_schematic`` picks it:
+        by role (``ROLE_COLORS``; a proposition not named is "neutral") when ``roles`` is
+        given, else by region index (``REGION_PALETTE``)."""
+        from doppler_cli.envs.schematic import REGION_PALETTE, ROLE_COLORS
+
+        regs = self.region_spec.regions
+        if roles is None:
+            return {r.name: REGION_PALETTE[k % len(REGION_PALETTE)] for k, r in enumerate(regs)}
+        unknown = {v for v in roles.values() if v not in ROLE_COLORS}
+        if unknown:
+            raise InputError(f"unknown region role(s) {sorted(unknown)}; use {list(ROLE_COLORS)}")
+        return {r.name: ROLE_COLORS[roles.get(r.name, "neutral")] for r in regs}
+
+    def _paint_regions(self, roles: Mapping[str, str] | None) -> None:
+        # Visual only (the discs collide with nothing): the sim state is not touched.
+        for name, rgb in self.region_colors(roles).items():
+            gid = self._region_geoms.get(name)
+            if gid is not None:
+                self.model.geom_rgba[gid] = region_rgba(rgb)
+
+    def render(self, camera: str = "overview", *,
+               roles: Mapping[str, str] | None = None) -> np.ndarray:
         """An off-screen RGB frame (H, W, 3) uint8: ``overview`` (elevated view of the whole
-        room) or ``follow`` (a close camera tracking the robot)."""
+        room) or ``follow`` (a close camera tracking the robot). The region discs take the
+        colours the schematic gives them (``region_colors``): pass the same ``roles`` as to
+        ``draw_schematic`` (e.g. a video's roles of the step) for the same colours there."""
+        self._paint_regions(roles)
+        return self._render_camera(camera)
+
+    def _render_camera(self, camera: str) -> np.ndarray:
         from doppler_cli.envs.rendering import make_renderer
 
         mj = self._mj
@@ -350,9 +386,9 @@ class QuadrupedEnv(Env):
         self._renderer.update_scene(self.data, camera=cam)
         return self._renderer.render().copy()
 
-    def render_follow(self) -> np.ndarray:
+    def render_follow(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
         """A frame from the camera that follows the robot."""
-        return self.render(camera="follow")
+        return self.render(camera="follow", roles=roles)
 
     def schematic(self) -> Schematic:
         t = WALL_THICKNESS

@@ -395,12 +395,29 @@ def _door_xml(d: Door) -> str:
     return "\n".join([frame, panel, handle])
 
 
-def _region_rgb(i: int) -> tuple[float, float, float]:
+# What the scene's lights (headlight, sun, fill) multiply a horizontal floor surface's colour by
+# in the overview camera: measured 1.36-1.45 at the eight key locations (lab, office).
+FLOOR_LIGHT_GAIN = 1.39
+
+
+def region_rgba(rgb: tuple[int, int, int]) -> tuple[float, float, float, float]:
+    """The MuJoCo rgba of a region disc that the overview camera shows in the colour the
+    schematic draws a region of colour ``rgb`` (0-255): ``rgb`` blended at ``REGION_ALPHA``
+    over the schematic's background, drawn opaque and divided by the lighting's gain (so the
+    lit disc, not its material, has that colour; a translucent disc over the grey checker
+    floor, brightened by the lights, came out 20-45 levels off and another hue for amber)."""
+    from doppler_cli.envs.schematic import BACKGROUND, REGION_ALPHA
+
+    c = [(REGION_ALPHA * v + (1 - REGION_ALPHA) * b) / 255 / FLOOR_LIGHT_GAIN
+         for v, b in zip(rgb, BACKGROUND, strict=True)]
+    return (min(c[0], 1.0), min(c[1], 1.0), min(c[2], 1.0), 1.0)
+
+
+def _region_rgba(i: int) -> tuple[float, float, float, float]:
     # The schematic's palette, so a region has one colour in camera frames and drawings.
     from doppler_cli.envs.schematic import REGION_PALETTE
 
-    r, g, b = REGION_PALETTE[i % len(REGION_PALETTE)]
-    return (r / 255, g / 255, b / 255)
+    return region_rgba(REGION_PALETTE[i % len(REGION_PALETTE)])
 
 
 def _robot_xml() -> str:
@@ -471,7 +488,7 @@ def scene_xml(room: Room, *, show_regions: bool = True, timestep: float = 0.01) 
         region_geoms = "\n".join(
             f'<geom name="region_{r.name}" type="cylinder" '
             f'pos="{_f(r.center[0], r.center[1], 0.002)}" '
-            f'size="{_f(r.radius or 0.5, 0.002)}" rgba="{_f(*_region_rgb(i), 0.45)}" '
+            f'size="{_f(r.radius or 0.5, 0.002)}" rgba="{_f(*_region_rgba(i))}" '
             'class="visual"/>'
             for i, r in enumerate(room.regions.regions)
         )
