@@ -8,6 +8,7 @@ planner and the collectors only need these methods, plus full simulator state sa
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,8 +58,15 @@ class Env(ABC):
         """Apply one action: (obs, reward, terminated, truncated, info)."""
 
     @abstractmethod
-    def render(self) -> np.ndarray:
-        """An off-screen RGB frame (H, W, 3) uint8."""
+    def render(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
+        """An off-screen RGB frame (H, W, 3) uint8 of the current state.
+
+        ``roles`` (``{proposition: role}``, as ``schematic.draw_schematic`` takes them): the
+        regions take the colours draw_schematic gives them for the same roles
+        (``schematic.region_colors``; a proposition not named is "neutral", an unknown role
+        raises ``InputError``), so a video's camera half and schematic half agree. ``None``:
+        regions coloured by index (``REGION_PALETTE``), as before. Rendering never changes
+        the simulation state, and a frame's roles do not carry over to the next frame."""
 
     @abstractmethod
     def get_sim_state(self) -> np.ndarray:

@@ -25,12 +25,14 @@ Deliberate differences from D4RL, none of which changes a trajectory of position
 - velocity is clipped after the step as well as before (D4RL clips only before), so observed
   velocities are always within +-5; the state each step starts from is the same as D4RL's;
 - rendering only: light floor checker aligned with the cells, dark walls, a black point, and
-  the regions drawn as translucent non-colliding sites (walls hide their parts inside walls).
+  the regions drawn as translucent non-colliding sites (walls hide their parts inside walls),
+  coloured by index or, with ``render(roles=...)``, by role as ``draw_schematic`` colours them.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -52,6 +54,11 @@ PROPOSITIONS = [f"p{k}" for k in range(6)]
 
 # Rendering: regions sit just above the floor, under the walls' tops and the particle.
 _REGION_Z = -0.095
+_REGION_ALPHA = 0.6  # the index-coloured region sites' opacity over the lit floor
+# What the headlight (ambient .4 + diffuse .8, from the camera's position) multiplies an
+# upward-facing surface's colour by in the top camera: measured 1.20 at the mazes' edges to 1.26
+# right under the camera on the region sites; the middle keeps every region within ~6 levels.
+_LIGHT_GAIN = 1.23
 
 
 def _import_mujoco() -> Any:
@@ -66,6 +73,18 @@ def _region_spec(layout: str) -> RegionSpec:
 
 def _rgba(rgb: tuple[int, int, int], a: float) -> str:
     return " ".join(f"{c / 255:.4f}" for c in rgb) + f" {a}"
+
+
+def role_site_rgba(rgb: tuple[int, int, int]) -> np.ndarray:
+    """The MuJoCo rgba of a region site that the top camera shows in the colour the schematic
+    fills a region of colour ``rgb`` (0-255) with: ``rgb`` blended at ``REGION_ALPHA`` over the
+    schematic's background, drawn opaque and divided by the headlight's gain (the translucent
+    index-coloured sites, brightened by the light, come out far more saturated than the
+    schematic's pastel fill: amber turned yellow)."""
+    from doppler_cli.envs.schematic import BACKGROUND, REGION_ALPHA
+
+    fill = REGION_ALPHA * np.asarray(rgb, float) + (1 - REGION_ALPHA) * np.asarray(BACKGROUND)
+    return np.append(np.minimum(fill / 255.0 / _LIGHT_GAIN, 1.0), 1.0).astype(np.float32)
 
 
 def build_xml(layout_str: str, region_spec: RegionSpec, *, height: int, width: int) -> str:
@@ -86,7 +105,7 @@ def build_xml(layout_str: str, region_spec: RegionSpec, *, height: int, width: i
         f'    <site name="region_{r.name}" type="box" '
         f'pos="{r.center[0] + L.PARTICLE_OFFSET} {r.center[1] + L.PARTICLE_OFFSET} {_REGION_Z}" '
         f'size="{r.half[0] if r.half else r.radius} {r.half[1] if r.half else r.radius} 0.005" '
-        f'rgba="{_rgba(REGION_PALETTE[k % len(REGION_PALETTE)], 0.6)}"/>'
+        f'rgba="{_rgba(REGION_PALETTE[k % len(REGION_PALETTE)], _REGION_ALPHA)}"/>'
         for k, r in enumerate(region_spec.regions)
     )
     return f"""<mujoco model="point_maze">
@@ -173,6 +192,11 @@ class Maze2dEnv(Env):
         self.data = mujoco.MjData(self.model)
         self._mj = mujoco
         self._renderer: Any = None
+        self._region_sites = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE,
+                                                f"region_{r.name}")
+                              for r in self.region_spec.regions]
+        # The XML's index colours, restored exactly for roles=None.
+        self._index_rgba = self.model.site_rgba[self._region_sites].copy()
         self._rng = np.random.default_rng()
         self._t = 0
         mujoco.mj_forward(self.model, self.data)
@@ -322,16 +346,26 @@ class Maze2dEnv(Env):
         }
 
     # -- rendering ---------------------------------------------------------------------------
-    def render(self) -> np.ndarray:
-        """Top-down orthographic frame of the whole maze (RGB uint8), regions labelled."""
-        from doppler_cli.envs.rendering import make_renderer
+    def region_rgba(self, roles: Mapping[str, str] | None = None) -> np.ndarray:
+        """The region sites' MuJoCo rgba (P, 4) for ``roles``: the role colours
+        ``schematic.region_colors`` gives, made to show as ``draw_schematic`` fills them
+        (``role_site_rgba``); ``None`` gives the XML's translucent index colours exactly."""
+        from doppler_cli.envs.schematic import region_colors
+
+        if roles is None:
+            return self._index_rgba.copy()
+        return np.stack([role_site_rgba(c) for c in region_colors(self.region_spec, roles)])
+
+    def render(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
+        """Top-down orthographic frame of the whole maze (RGB uint8), regions labelled.
+
+        The regions take the colours ``draw_schematic`` gives them for the same ``roles``
+        (``schematic.region_colors``); ``None`` colours them by index. Only the sites' rgba
+        (visual, collision-free) changes: the simulation state is untouched."""
         from doppler_cli.envs.schematic import put_label
 
-        if self._renderer is None:
-            self._renderer = make_renderer(self.model, height=self._render_h,
-                                           width=self._render_w)
-        self._renderer.update_scene(self.data, camera="top")
-        img = np.array(self._renderer.render(), copy=True)
+        self.model.site_rgba[self._region_sites] = self.region_rgba(roles)
+        img = self._render_camera()
         # Orthographic camera: world -> pixel is affine. Row grows with world x from the top
         # edge x = 0.5, column with world y from y = 0.5.
         ppu = self._render_h / self.walls.shape[0]
@@ -339,6 +373,16 @@ class Maze2dEnv(Env):
             wx, wy = r.center[0] + L.PARTICLE_OFFSET, r.center[1] + L.PARTICLE_OFFSET
             put_label(img, r.name, ((wy - 0.5) * ppu, (wx - 0.5) * ppu), scale=0.45)
         return img
+
+    def _render_camera(self) -> np.ndarray:
+        """The top camera's frame as the model's rgba stand now (no labels, no repainting)."""
+        from doppler_cli.envs.rendering import make_renderer
+
+        if self._renderer is None:
+            self._renderer = make_renderer(self.model, height=self._render_h,
+                                           width=self._render_w)
+        self._renderer.update_scene(self.data, camera="top")
+        return np.array(self._renderer.render(), copy=True)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -35,6 +35,7 @@ The obs angle is DP's ``angle mod 2 pi``; the sim state keeps the unwrapped angl
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import cv2
@@ -45,7 +46,7 @@ from doppler_cli.envs import pusht_geometry as geom
 from doppler_cli.envs.base import Env, Schematic
 from doppler_cli.envs.pusht_collector import PushTCollector
 from doppler_cli.envs.regions import RegionSpec, circles
-from doppler_cli.envs.schematic import REGION_PALETTE
+from doppler_cli.envs.schematic import REGION_PALETTE, region_colors
 
 WS = 512.0  # workspace size (DP's window_size)
 WALL_INNER = (7.0, 504.0)  # DP's wall segments at 5 and 506 with radius 2: the free interior
@@ -387,10 +388,23 @@ class PushTEnv(Env):
         it draws with (pixel centres at integer coordinates, as OpenCV's)."""
         return np.asarray(xy, dtype=np.float64).reshape(-1, 2) * (self.render_size / WS)
 
-    def render(self) -> np.ndarray:
+    def region_colours(self, roles: Mapping[str, str] | None = None) -> list[tuple[int, int, int]]:
+        """The colour (RGB) ``render`` draws each region in: ``REGION_COLOURS`` by index when
+        ``roles`` is None, else the role colours ``draw_schematic`` fills them with
+        (``schematic.region_colors``; unknown roles raise ``InputError``)."""
+        if roles is None:
+            return list(REGION_COLOURS)
+        return region_colors(self.region_spec, roles)
+
+    def render(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
         """Top-down RGB frame (render_size^2): white table, grey walls, the goal T in light
         green, regions as translucent circles, the block in light slate grey, the agent in
-        royal blue and the last action as a red cross. Pixel (col, row) = world (x, y)."""
+        royal blue and the last action as a red cross. Pixel (col, row) = world (x, y).
+
+        The regions (circles, outlines, labels) take the colours ``draw_schematic`` gives them
+        for the same ``roles`` (see ``region_colours``); ``None`` colours them by index. Drawing
+        only reads the state."""
+        colours = self.region_colours(roles)
         n = self.render_size
         k = n / WS
         img = np.full((n, n, 3), WHITE, dtype=np.uint8)
@@ -406,11 +420,11 @@ class PushTEnv(Env):
         cv2.fillPoly(img, [px(geom.outline(self.goal_pose))], LIGHT_GREEN, cv2.LINE_AA, _SHIFT)
 
         overlay = img.copy()
-        for r, colour in zip(self.region_spec.regions, REGION_COLOURS, strict=False):
+        for r, colour in zip(self.region_spec.regions, colours, strict=False):
             cv2.circle(overlay, tuple(px(r.center)), round(r.radius * k * (1 << _SHIFT)),
                        colour, -1, cv2.LINE_AA, _SHIFT)
         img = cv2.addWeighted(overlay, 0.35, img, 0.65, 0.0)
-        for r, colour in zip(self.region_spec.regions, REGION_COLOURS, strict=False):
+        for r, colour in zip(self.region_spec.regions, colours, strict=False):
             cv2.circle(img, tuple(px(r.center)), round(r.radius * k * (1 << _SHIFT)), colour,
                        max(1, round(k)), cv2.LINE_AA, _SHIFT)
 
@@ -426,7 +440,7 @@ class PushTEnv(Env):
                            max(4, round(12 * k)), max(1, round(1.5 * k)), cv2.LINE_AA)
         # Labels last, so the block never hides which circle is which.
         scale = 0.45 * k
-        for r, colour in zip(self.region_spec.regions, REGION_COLOURS, strict=False):
+        for r, colour in zip(self.region_spec.regions, colours, strict=False):
             org = (int((r.center[0] + r.radius * 0.75) * k), int((r.center[1] - r.radius) * k))
             cv2.putText(img, r.name, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
                         max(1, round(k)), cv2.LINE_AA)

@@ -337,16 +337,11 @@ class QuadrupedEnv(Env):
     def region_colors(self, roles: Mapping[str, str] | None = None) -> dict[str, RGB]:
         """Each region's colour (RGB 0-255) exactly as ``schematic.draw_schematic`` picks it:
         by role (``ROLE_COLORS``; a proposition not named is "neutral") when ``roles`` is
-        given, else by region index (``REGION_PALETTE``)."""
-        from doppler_cli.envs.schematic import REGION_PALETTE, ROLE_COLORS
+        given, else by region index (``REGION_PALETTE``): ``schematic.region_colors``."""
+        from doppler_cli.envs.schematic import region_colors
 
-        regs = self.region_spec.regions
-        if roles is None:
-            return {r.name: REGION_PALETTE[k % len(REGION_PALETTE)] for k, r in enumerate(regs)}
-        unknown = {v for v in roles.values() if v not in ROLE_COLORS}
-        if unknown:
-            raise InputError(f"unknown region role(s) {sorted(unknown)}; use {list(ROLE_COLORS)}")
-        return {r.name: ROLE_COLORS[roles.get(r.name, "neutral")] for r in regs}
+        return {r.name: c for r, c in zip(self.region_spec.regions,
+                                          region_colors(self.region_spec, roles), strict=True)}
 
     def _paint_regions(self, roles: Mapping[str, str] | None) -> None:
         # Visual only (the discs collide with nothing): the sim state is not touched.

@@ -30,6 +30,11 @@ points=(), alpha=REGION_ALPHA) -> np.ndarray``
 ``world_to_pixel(sch, xy, size) -> (N, 2) float`` gives pixel (col, row) of positions in the
 scene part of a ``draw_schematic`` image of that ``size`` (title strip excluded), so callers
 can annotate drawings.
+
+``region_colors(regions, roles=None) -> [RGB per region]`` is the one role/index -> colour
+mapping: the colour ``draw_schematic`` gives each region of a ``RegionSpec`` (in region
+order), which the envs' ``render(roles=...)`` use too, so a region has one colour in both
+halves of a video frame. Unknown roles raise ``InputError`` naming them.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ import cv2
 import numpy as np
 
 from doppler_cli.envs.base import Schematic
+from doppler_cli.envs.regions import RegionSpec
+from doppler_cli.errors import InputError
 
 RGB = tuple[int, int, int]
 
@@ -68,6 +75,19 @@ REGION_ALPHA = 0.45
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _SHIFT = 4  # sub-pixel bits for cv2 drawing: trajectories are drawn at float precision
 _SCALE = float(1 << _SHIFT)
+
+
+def region_colors(regions: RegionSpec, roles: Mapping[str, str] | None = None) -> list[RGB]:
+    """Each region's colour (RGB 0-255), a list in region order, as ``draw_schematic`` fills it: by
+    role (``ROLE_COLORS``; a proposition not named is "neutral") when ``roles`` is given, else
+    by region index (``REGION_PALETTE``). Unknown roles raise ``InputError`` naming them."""
+    regs = regions.regions
+    if roles is None:
+        return [REGION_PALETTE[k % len(REGION_PALETTE)] for k in range(len(regs))]
+    unknown = {str(v) for v in roles.values() if v not in ROLE_COLORS}
+    if unknown:
+        raise InputError(f"unknown region role(s) {sorted(unknown)}; use {list(ROLE_COLORS)}")
+    return [ROLE_COLORS[roles.get(r.name, "neutral")] for r in regs]
 
 
 def _extent(sch: Schematic) -> tuple[float, float]:
@@ -238,11 +258,7 @@ def draw_schematic(
     hl = {highlight} if isinstance(highlight, str) else set(highlight or ())
     thick = max(2, round(ppu * 0.05))
     labels: list[tuple[str, tuple[float, float], float]] = []
-    for k, reg in enumerate(sch.regions.regions):
-        if roles is None:
-            color = REGION_PALETTE[k % len(REGION_PALETTE)]
-        else:
-            color = ROLE_COLORS[roles.get(reg.name, "neutral")]
+    for reg, color in zip(sch.regions.regions, region_colors(sch.regions, roles), strict=True):
         c = world_to_pixel(sch, np.array([reg.center]), size)[0]
         if reg.kind == "box":
             assert reg.half is not None

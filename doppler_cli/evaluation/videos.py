@@ -6,8 +6,9 @@ step* (:mod:`.roles`: red = must avoid now, amber = the goal pursued now, green 
 blue = achieved), the trajectory so far (a new colour each time the formula progresses, no line
 across a teleport), the landing sites of perturbations so far (crosses),
 and a title with the task, the formula still to satisfy and the step. The right half is
-``env.render()`` after restoring the stored sim state of the step (MuJoCo's top camera for
-Maze2d), so the video shows what the simulator did, re-rendered from the results.
+``env.render(roles=roles)`` after restoring the stored sim state of the step (MuJoCo's top
+camera for Maze2d), so the video shows what the simulator did, re-rendered from the results,
+with each region in the same role colour in both halves.
 
 The schematic is taken from the env after that same restore, every frame: a scene may hold
 moving parts (PushT's block), and ``env.schematic()`` describes the env's *current* state, so
@@ -109,7 +110,7 @@ def episode_frames(env: Env, obs: np.ndarray, sim_state: np.ndarray | None,
                                points=[(np.asarray(pts), (200, 0, 200))] if pts else ())
         frame = np.concatenate([header(lines, scene.shape[1]), scene], axis=0)
         if camera and has_state:
-            frame = compose([frame, env.render()], height=frame.shape[0])
+            frame = compose([frame, env.render(roles=roles)], height=frame.shape[0])
         yield frame
 
 
