@@ -82,7 +82,9 @@ def test_rollout_applies_the_planned_actions_and_replans_every_8_steps():
     env = PushTEnv()
     env.reset(seed=3)
     start = env.get_sim_state()
-    spec = EpisodeSpec(key="t#0", task="t", formula=parse("G ~p3", PROPS), start=start,
+    # G F p0 never progresses to true or false, so the episode runs to the step limit
+    # whatever the (untrained) policy does
+    spec = EpisodeSpec(key="t#0", task="t", formula=parse("G F p0", PROPS), start=start,
                        seed=0, settings=method.settings(4, 1.0))
     cfg = PlannerConfig(max_steps=20).resolve(method.horizon(models) - 1,
                                               env.max_episode_steps)
