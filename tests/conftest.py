@@ -22,6 +22,18 @@ def one_thread():
     torch.set_num_threads(old)
 
 
+@pytest.fixture(scope="session")
+def gl() -> None:
+    """Off-screen OpenGL for MuJoCo rendering; the test is skipped on a machine without it."""
+    from doppler_cli.envs.rendering import ensure_gl
+    from doppler_cli.errors import WorkError
+
+    try:
+        ensure_gl()
+    except WorkError as e:  # pragma: no cover - machines without off-screen GL
+        pytest.skip(str(e))
+
+
 @dataclass
 class Result:
     code: int

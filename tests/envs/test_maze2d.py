@@ -296,14 +296,7 @@ def test_collector_respects_max_steps(env):
             env, np.random.default_rng(0), 10)
 
 
-def test_render_shows_walls_and_floor(env):
-    from doppler_cli.envs.rendering import ensure_gl
-    from doppler_cli.errors import WorkError
-
-    try:
-        ensure_gl()
-    except WorkError as e:  # pragma: no cover - machines without off-screen GL
-        pytest.skip(str(e))
+def test_render_shows_walls_and_floor(env, gl):
     env.teleport(np.array(free_of(env.layout)[-1], float) - 0.2)  # the point, out of the way
     img = env.render()
     n, m = len(D4RL_ROWS[env.layout]), len(D4RL_ROWS[env.layout][0])

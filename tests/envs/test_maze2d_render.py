@@ -30,14 +30,7 @@ ROLES = list(ROLE_COLORS)
 
 
 @pytest.fixture(scope="module", params=["medium", "large"])
-def env(request) -> Maze2dEnv:
-    from doppler_cli.envs.rendering import ensure_gl
-    from doppler_cli.errors import WorkError
-
-    try:
-        ensure_gl()
-    except WorkError as e:  # pragma: no cover - machines without off-screen GL
-        pytest.skip(str(e))
+def env(request, gl) -> Maze2dEnv:
     e = Maze2dEnv(request.param, render_height=240)
     i, j = e.cells[-1]  # D4RL's last free cell: clear of every region
     e.reset(options={"sim_state": [i - 0.2, j - 0.2, 0.3, -0.2]})

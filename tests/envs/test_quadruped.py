@@ -440,14 +440,7 @@ def test_spec_and_schematic(env):
         assert tuple(it.box()) in {tuple(w) for w in sch.walls}
 
 
-def test_render_frames(env):
-    from doppler_cli.envs.rendering import ensure_gl
-    from doppler_cli.errors import WorkError
-
-    try:
-        ensure_gl()
-    except WorkError as e:  # pragma: no cover - machines without off-screen GL
-        pytest.skip(str(e))
+def test_render_frames(env, gl):
     env.reset(seed=0)
     s = env.get_sim_state()
     img = env.render()

@@ -26,14 +26,7 @@ TOL = 12  # levels (0-255) a lit camera pixel may differ from the schematic's fi
 
 
 @pytest.fixture(scope="module", params=["lab", "office"])
-def env(request) -> QuadrupedEnv:
-    from doppler_cli.envs.rendering import ensure_gl
-    from doppler_cli.errors import WorkError
-
-    try:
-        ensure_gl()
-    except WorkError as e:  # pragma: no cover - machines without off-screen GL
-        pytest.skip(str(e))
+def env(request, gl) -> QuadrupedEnv:
     e = QuadrupedEnv(request.param, render_size=(240, 320))
     e.reset(options={"position": [7.0, 1.0, 0.0]})
     yield e
