@@ -75,18 +75,6 @@ def _rgba(rgb: tuple[int, int, int], a: float) -> str:
     return " ".join(f"{c / 255:.4f}" for c in rgb) + f" {a}"
 
 
-def role_site_rgba(rgb: tuple[int, int, int]) -> np.ndarray:
-    """The MuJoCo rgba of a region site that the top camera shows in the colour the schematic
-    fills a region of colour ``rgb`` (0-255) with: ``rgb`` blended at ``REGION_ALPHA`` over the
-    schematic's background, drawn opaque and divided by the headlight's gain (the translucent
-    index-coloured sites, brightened by the light, come out far more saturated than the
-    schematic's pastel fill: amber turned yellow)."""
-    from doppler_cli.envs.schematic import BACKGROUND, REGION_ALPHA
-
-    fill = REGION_ALPHA * np.asarray(rgb, float) + (1 - REGION_ALPHA) * np.asarray(BACKGROUND)
-    return np.append(np.minimum(fill / 255.0 / _LIGHT_GAIN, 1.0), 1.0).astype(np.float32)
-
-
 def build_xml(layout_str: str, region_spec: RegionSpec, *, height: int, width: int) -> str:
     """MJCF of D4RL's point maze (physics identical), plus a top-down camera and region sites."""
     from doppler_cli.envs.schematic import REGION_PALETTE
@@ -349,12 +337,15 @@ class Maze2dEnv(Env):
     def region_rgba(self, roles: Mapping[str, str] | None = None) -> np.ndarray:
         """The region sites' MuJoCo rgba (P, 4) for ``roles``: the role colours
         ``schematic.region_colors`` gives, made to show as ``draw_schematic`` fills them
-        (``role_site_rgba``); ``None`` gives the XML's translucent index colours exactly."""
-        from doppler_cli.envs.schematic import region_colors
+        (``schematic.lit_fill_rgba`` at the headlight's gain: the translucent index-coloured
+        sites, brightened by the light, come out far more saturated than the schematic's pastel
+        fill); ``None`` gives the XML's translucent index colours exactly."""
+        from doppler_cli.envs.schematic import lit_fill_rgba, region_colors
 
         if roles is None:
             return self._index_rgba.copy()
-        return np.stack([role_site_rgba(c) for c in region_colors(self.region_spec, roles)])
+        return np.array([lit_fill_rgba(c, _LIGHT_GAIN)
+                         for c in region_colors(self.region_spec, roles)], dtype=np.float32)
 
     def render(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
         """Top-down orthographic frame of the whole maze (RGB uint8), regions labelled.

@@ -402,15 +402,12 @@ FLOOR_LIGHT_GAIN = 1.39
 
 def region_rgba(rgb: tuple[int, int, int]) -> tuple[float, float, float, float]:
     """The MuJoCo rgba of a region disc that the overview camera shows in the colour the
-    schematic draws a region of colour ``rgb`` (0-255): ``rgb`` blended at ``REGION_ALPHA``
-    over the schematic's background, drawn opaque and divided by the lighting's gain (so the
-    lit disc, not its material, has that colour; a translucent disc over the grey checker
-    floor, brightened by the lights, came out 20-45 levels off and another hue for amber)."""
-    from doppler_cli.envs.schematic import BACKGROUND, REGION_ALPHA
+    schematic draws a region of colour ``rgb`` (0-255) (``schematic.lit_fill_rgba`` at the
+    floor's gain; a translucent disc over the grey checker floor, brightened by the lights,
+    came out 20-45 levels off and another hue for amber)."""
+    from doppler_cli.envs.schematic import lit_fill_rgba
 
-    c = [(REGION_ALPHA * v + (1 - REGION_ALPHA) * b) / 255 / FLOOR_LIGHT_GAIN
-         for v, b in zip(rgb, BACKGROUND, strict=True)]
-    return (min(c[0], 1.0), min(c[1], 1.0), min(c[2], 1.0), 1.0)
+    return lit_fill_rgba(rgb, FLOOR_LIGHT_GAIN)
 
 
 def _region_rgba(i: int) -> tuple[float, float, float, float]:

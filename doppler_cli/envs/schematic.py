@@ -31,6 +31,7 @@ points=(), alpha=REGION_ALPHA) -> np.ndarray``
 scene part of a ``draw_schematic`` image of that ``size`` (title strip excluded), so callers
 can annotate drawings.
 
+``lit_fill_rgba(rgb, light_gain)`` is the MuJoCo rgba a lit camera shows as that fill.
 ``region_colors(regions, roles=None) -> [RGB per region]`` is the one role/index -> colour
 mapping: the colour ``draw_schematic`` gives each region of a ``RegionSpec`` (in region
 order), which the envs' ``render(roles=...)`` use too, so a region has one colour in both
@@ -88,6 +89,16 @@ def region_colors(regions: RegionSpec, roles: Mapping[str, str] | None = None) -
     if unknown:
         raise InputError(f"unknown region role(s) {sorted(unknown)}; use {list(ROLE_COLORS)}")
     return [ROLE_COLORS[roles.get(r.name, "neutral")] for r in regs]
+
+
+def lit_fill_rgba(rgb: RGB, light_gain: float) -> tuple[float, float, float, float]:
+    """The opaque MuJoCo rgba (0-1) of a surface that a camera whose lights multiply its colour
+    by ``light_gain`` shows in the colour ``draw_schematic`` fills a region of colour ``rgb``
+    with (``rgb`` blended at ``REGION_ALPHA`` over ``BACKGROUND``): the lit surface, not its
+    material, gets the schematic's colour."""
+    c = [(REGION_ALPHA * v + (1 - REGION_ALPHA) * b) / 255 / light_gain
+         for v, b in zip(rgb, BACKGROUND, strict=True)]
+    return (min(c[0], 1.0), min(c[1], 1.0), min(c[2], 1.0), 1.0)
 
 
 def _extent(sch: Schematic) -> tuple[float, float]:
