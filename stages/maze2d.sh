@@ -20,9 +20,8 @@ declare -gA COLLECT_STEPS=([tiny]=4000 [small]=1000000 [paper]=2000000)
 declare -gA STARTS=([tiny]=1 [small]=10 [paper]=10)
 declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
                     [paper]="doppler doppler-iid")
-# Horizon of RUN/plan.pt, the long-horizon model of diffuser / ltldog-s / ltldog-r (Diffuser's
-# maze2d: 256 medium, 384 large); to be finalized with the baselines.
-# The long-horizon model of the baselines (LTLDoG's horizons at paper scale, 512 on large).
+# Horizon of RUN/plan.pt, the long-horizon model of diffuser / ltldog-s / ltldog-r: LTLDoG's
+# 384 (medium) and 512 (large) at paper scale; 256 at the small preset, which trains on one core.
 # Maze2d's stream is continuous across the collector's goal cuts, so its windows cross them
 # (--cross-episodes): episodes average ~170 steps, shorter than any of these horizons.
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=256 [paper]=384 [maze2d-large/paper]=512)

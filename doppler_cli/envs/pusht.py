@@ -46,7 +46,7 @@ from doppler_cli.envs import pusht_geometry as geom
 from doppler_cli.envs.base import Env, Schematic
 from doppler_cli.envs.pusht_collector import PushTCollector
 from doppler_cli.envs.regions import RegionSpec, circles
-from doppler_cli.envs.schematic import REGION_PALETTE, region_colors
+from doppler_cli.envs.schematic import region_colors
 
 WS = 512.0  # workspace size (DP's window_size)
 WALL_INNER = (7.0, 504.0)  # DP's wall segments at 5 and 506 with radius 2: the free interior
@@ -72,8 +72,6 @@ LIGHT_GRAY = (211, 211, 211)  # walls
 LIGHT_GREEN = (144, 238, 144)  # goal
 LIGHT_SLATE_GRAY = (119, 136, 153)  # block
 ROYAL_BLUE = (65, 105, 225)  # agent
-# The schematic's per-index palette, so render() and draw_schematic() colour p0..p3 alike.
-REGION_COLOURS = list(REGION_PALETTE[:4])
 
 _CT_AGENT, _CT_BLOCK, _CT_WALL = 1, 2, 3
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
@@ -388,23 +386,15 @@ class PushTEnv(Env):
         it draws with (pixel centres at integer coordinates, as OpenCV's)."""
         return np.asarray(xy, dtype=np.float64).reshape(-1, 2) * (self.render_size / WS)
 
-    def region_colours(self, roles: Mapping[str, str] | None = None) -> list[tuple[int, int, int]]:
-        """The colour (RGB) ``render`` draws each region in: ``REGION_COLOURS`` by index when
-        ``roles`` is None, else the role colours ``draw_schematic`` fills them with
-        (``schematic.region_colors``; unknown roles raise ``InputError``)."""
-        if roles is None:
-            return list(REGION_COLOURS)
-        return region_colors(self.region_spec, roles)
-
     def render(self, *, roles: Mapping[str, str] | None = None) -> np.ndarray:
         """Top-down RGB frame (render_size^2): white table, grey walls, the goal T in light
         green, regions as translucent circles, the block in light slate grey, the agent in
         royal blue and the last action as a red cross. Pixel (col, row) = world (x, y).
 
         The regions (circles, outlines, labels) take the colours ``draw_schematic`` gives them
-        for the same ``roles`` (see ``region_colours``); ``None`` colours them by index. Drawing
-        only reads the state."""
-        colours = self.region_colours(roles)
+        for the same ``roles`` (``schematic.region_colors``); ``None`` colours them by index.
+        Drawing only reads the state."""
+        colours = region_colors(self.region_spec, roles)
         n = self.render_size
         k = n / WS
         img = np.full((n, n, 3), WHITE, dtype=np.uint8)

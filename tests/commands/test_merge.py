@@ -21,28 +21,17 @@ def _cli(*args) -> int:
 
 
 @pytest.fixture(scope="module")
-def rollouts(tmp_path_factory):
-    """Tiny models, 4 plan records, and their rollout (--perturb, batch 1): unsharded, in 3
-    shards (chunks 0 and 3, 1, 2), shard 1/3 of another --seed and shard 1/2."""
+def rollouts(tiny_run, tmp_path_factory):
+    """The session's tiny models, 4 plan records, and their rollout (--perturb, batch 1):
+    unsharded, in 3 shards (chunks 0 and 3, 1, 2), shard 1/3 of another --seed and shard 1/2."""
     import torch
 
     old = torch.get_num_threads()
     torch.set_num_threads(1)
     d = tmp_path_factory.mktemp("merge")
-    tasks = d / "tasks-train.txt"
-    tasks.write_text("~p2 U (p5 & (~p3 U p0))\n~p2 U p3\n", encoding="utf-8")
-    run, plans = d / "run", d / "plans.jsonl"
+    tasks, run, plans = tiny_run["tasks"], tiny_run["run"], d / "plans.jsonl"
     rollout = ["rollout", plans, "--batch", 1, "--perturb", "--threads", 1, "--device", "cpu"]
     try:
-        assert _cli("collect", "--env", ENV, "--steps", 2000, "--seed", 0, "-o",
-                    d / "data.zarr") == 0
-        assert _cli("label", d / "data.zarr") == 0
-        assert _cli("closure", tasks, "--env", ENV, "-o", d / "closure.json") == 0
-        assert _cli("train-diffusion", d / "data.zarr", "-o", run / "diffusion.pt",
-                    "--preset", "tiny", "--steps", 20, "--threads", 1) == 0
-        assert _cli("train-critic", d / "data.zarr", "--diffusion", run / "diffusion.pt",
-                    "--closure", d / "closure.json", "-o", run / "critic.pt", "--preset",
-                    "tiny", "--steps", 10, "--threads", 1, "--eval-pairs", 0) == 0
         assert _cli("plan", "--ltl-file", tasks, "--env", ENV, "--models", run, "--starts", 2,
                     "--max-options", 6, "-o", plans) == 0
         assert _cli(*rollout, "-o", d / "all.zarr") == 0

@@ -24,28 +24,9 @@ def _cli(*args) -> int:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """A tiny run folder (diffusion.pt, critic.pt) and a task file of 2 training tasks."""
-    import torch
-
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    d = tmp_path_factory.mktemp("tiny")
-    tasks = d / "tasks-train.txt"
-    tasks.write_text("~p2 U (p5 & (~p3 U p0))\n# a comment\n~p2 U p3\n", encoding="utf-8")
-    try:
-        assert _cli("collect", "--env", ENV, "--steps", 2000, "--seed", 0, "-o",
-                    d / "data.zarr") == 0
-        assert _cli("label", d / "data.zarr") == 0
-        assert _cli("closure", tasks, "--env", ENV, "-o", d / "closure.json") == 0
-        assert _cli("train-diffusion", d / "data.zarr", "-o", d / "run" / "diffusion.pt",
-                    "--preset", "tiny", "--steps", 20, "--threads", 1) == 0
-        assert _cli("train-critic", d / "data.zarr", "--diffusion", d / "run" / "diffusion.pt",
-                    "--closure", d / "closure.json", "-o", d / "run" / "critic.pt", "--preset",
-                    "tiny", "--steps", 10, "--threads", 1, "--eval-pairs", 0) == 0
-    finally:
-        torch.set_num_threads(old)
-    return {"dir": d, "run": d / "run", "tasks": tasks}
+def tiny(tiny_run, tmp_path_factory):
+    """The session's tiny run folder, with this module's own folder for its outputs."""
+    return {**tiny_run, "dir": tmp_path_factory.mktemp("plan-rollout")}
 
 
 def _plan_args(tiny, *extra):

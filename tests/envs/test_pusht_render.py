@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from doppler_cli.envs.pusht import PushTEnv
-from doppler_cli.envs.schematic import REGION_PALETTE, ROLE_COLORS, region_colors
+from doppler_cli.envs.schematic import REGION_PALETTE, ROLE_COLORS
 from doppler_cli.errors import InputError
 
 GOAL = (256.0, 256.0, math.pi / 4)
@@ -76,7 +76,6 @@ def test_regions_take_the_schematic_role_colours(env, shift):
     roles = {p: ROLES[(k + shift) % len(ROLES)] for k, p in enumerate(props)}
     img = env.render(roles=roles)
     _assert_tinted(env, img, [ROLE_COLORS[roles[p]] for p in props])
-    assert env.region_colours(roles) == region_colors(env.region_spec, roles)
 
 
 def test_no_roles_gives_the_index_coloured_frame_bit_for_bit(env):
