@@ -38,7 +38,12 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # to the screen and 5% rollout satisfaction (the robot idled by the door), 6000 gave 100%
 # (perturbed 85%).
 declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
+# The office's task is a longer walk than the lab's (shortest safe route ~780 steps against
+# ~500), and a rollout walks ~1.5x its plan's steps (tracking lag, turns): at the planner's
+# default 50 options (1,550 steps) 12 of 20 office rollouts were still on their way when cut
+# off (seed 0, 40 % satisfied), at 100 options (3,100 steps) 19 of 20 finished (95 %).
+declare -gA PLAN_FLAGS=([tiny]="--max-options 4" [quadruped-office/small]="--max-options 100"
+                        [quadruped-office/paper]="--max-options 100")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 declare -gA PAPER_TASK=(
   [quadruped-lab]="~table U (screen & (~kitchen U door))"
