@@ -38,13 +38,8 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # to the screen and 5% rollout satisfaction (the robot idled by the door), 6000 gave 100%
 # (perturbed 85%).
 declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# Plan with 100 options (3,100 steps), not the planner's default 50 (1,550, sized for Maze2d):
-# the paper's routes are 9.3 m (lab) and 13.7 m (office), ~500 and ~780 steps at the robot's top
-# speed, and a rollout walks ~1.5x its plan's steps (tracking lag, turns). At 50 options most
-# misses were still walking when cut off: same models and starts, lab seed 2 went from 45 % to
-# 90 % and office seed 0 from 40 % to 95 % at 100.
-declare -gA PLAN_FLAGS=([tiny]="--max-options 4" [small]="--max-options 100"
-                        [paper]="--max-options 100")
+# small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
+declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 declare -gA PAPER_TASK=(
   [quadruped-lab]="~table U (screen & (~kitchen U door))"

@@ -92,9 +92,10 @@ def _stem(path: str) -> str:
               help="Diversity guidance scale zeta of Algorithm 2 (doppler only).")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
-@click.option("--max-options", type=click.IntRange(min=1), default=50, show_default=True,
+@click.option("--max-options", type=click.IntRange(min=1), default=None,
               help="Step limit in options: the episode stops after MAX_OPTIONS x REPLAN_EVERY "
-                   "steps (the paper's 50 options).")
+                   "steps (default: the env's option budget, 50; 100 for the quadruped rooms, "
+                   "whose routes are longer).")
 @click.option("--max-steps", type=click.IntRange(min=1), default=None,
               help="Step limit in steps (overrides --max-options).")
 @click.option("--episode-limit", type=click.IntRange(min=1), default=None,
@@ -113,7 +114,7 @@ def _stem(path: str) -> str:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, replan_every: int | None,
-                 max_options: int, max_steps: int | None, episode_limit: int | None,
+                 max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
     """Plan every task of the task files from seeded start states and write the plan stream.
@@ -152,7 +153,8 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     k = meth.horizon(models) - 1
     try:
         config = PlannerConfig(m=m, zeta=zeta, replan_every=replan_every,
-                               max_options=max_options, max_steps=max_steps,
+                               max_options=max_options or env.option_budget,
+                               max_steps=max_steps,
                                episode_limit=episode_limit, batch=batch
                                ).resolve(k, env.max_episode_steps, meth.open_loop)
     except ValueError as exc:

@@ -46,6 +46,10 @@ class Env(ABC):
     action_high: np.ndarray
     max_episode_steps: int
     region_spec: RegionSpec
+    # Options per episode `plan` allows when --max-options is not given: the planner's choice
+    # (the paper states no limit), sized to the domain's routes. 50 options of k steps outlast
+    # Maze2d's and PushT's episodes; a domain with longer routes declares more.
+    option_budget: int = 50
 
     @abstractmethod
     def reset(

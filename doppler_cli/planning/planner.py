@@ -63,7 +63,7 @@ __all__ = [
 ]
 
 MODES = ("planning", "rollout")
-DEFAULT_MAX_OPTIONS = 50  # the paper's step limit: 50 options of k steps
+DEFAULT_MAX_OPTIONS = 50  # Env.option_budget's default; the paper states no limit
 _NOISE_TAG = 0xC0DE
 _SAMPLING_TAG = 0x5A3D
 

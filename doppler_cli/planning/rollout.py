@@ -22,7 +22,13 @@ from doppler_cli.learn.run import StopSignals
 
 from .methods import Method, Models, get_method, load_models
 from .perturb import PerturbConfig
-from .planner import EpisodeResult, EpisodeSpec, PlannerConfig, run_episodes
+from .planner import (
+    DEFAULT_MAX_OPTIONS,
+    EpisodeResult,
+    EpisodeSpec,
+    PlannerConfig,
+    run_episodes,
+)
 from .records import PlanRecord
 
 # StopSignals is the trainers' (learn.run), here checked between chunks instead of steps.
@@ -62,7 +68,8 @@ def planner_config(record: PlanRecord, *, batch: int | None, perturb: PerturbCon
     try:
         return PlannerConfig(
             m=int(s.get("m", 4)), zeta=float(s.get("zeta", 1.0)),
-            replan_every=p.get("replan_every"), max_options=int(p.get("max_options", 50)),
+            replan_every=p.get("replan_every"),
+            max_options=int(p.get("max_options", DEFAULT_MAX_OPTIONS)),
             max_steps=p.get("max_steps"), episode_limit=p.get("episode_limit"),
             batch=int(batch if batch is not None else p.get("batch", 64)),
             control_noise=float(control_noise), perturb=perturb)

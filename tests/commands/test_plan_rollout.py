@@ -3,6 +3,7 @@ pipe equals a file, resume equals an uninterrupted run, shards equal unsharded, 
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -242,8 +243,6 @@ def test_rollout_with_its_stdout_closed_still_writes_the_results(plans, tmp_path
 
 
 def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
-    import io
-
     monkeypatch.setattr("sys.stdin", io.StringIO("~p2 U p3\n"))
     r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1, "--max-options",
                 2)
@@ -251,6 +250,20 @@ def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
     lines = [json.loads(x) for x in r.out.splitlines()]
     assert "provenance" in lines[0] and len(lines) == 2
     assert lines[1]["task"] == "stdin:1" and lines[1]["split"] == "all"
+
+
+def test_without_max_options_the_step_limit_is_the_envs_option_budget(tiny, monkeypatch,
+                                                                     run_cli):
+    from doppler_cli.envs.maze2d import Maze2dEnv
+
+    monkeypatch.setattr(Maze2dEnv, "option_budget", 2)
+    monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
+    r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1)
+    assert r.code == 0, r.err
+    rec = json.loads(r.out.splitlines()[1])
+    k = rec["planner"]["replan_every"]  # the whole option by default
+    assert rec["planner"]["max_options"] == 2 and rec["planner"]["max_steps"] == 2 * k
+    assert rec["steps"] <= 2 * k
 
 
 def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path, monkeypatch,
