@@ -7,7 +7,8 @@ by the planner's ``--seed``, the method, the batch size or the position of the t
 the same formula gets the same starts in the train file, the test file or a one-line subset.
 
 A start is a collision-free position drawn by the env (``sample_free_position``), at rest, and
-outside every region: a start inside a region would decide many formulas at step 0 (``~p U q``
+outside every region (whatever else the env draws at reset, it draws from a generator seeded
+by the start's stream): a start inside a region would decide many formulas at step 0 (``~p U q``
 started in ``p`` is violated before the planner acts), which measures the draw, not the planner.
 """
 
@@ -48,7 +49,10 @@ def start_state(env: Env, formula: Formula | str, index: int,
     rng = start_rng(env.env_id, formula, index, starts_seed)
     for _ in range(_TRIES):
         pos = env.sample_free_position(rng)
-        obs, _ = env.reset(options={"position": pos})
+        # The env draws what the position leaves open (PushT's block pose, the quadruped's yaw)
+        # from its own generator: seed it from this start's stream, or those parts would
+        # depend on the env's history and differ between processes, methods and reruns.
+        obs, _ = env.reset(seed=int(rng.integers(2**63 - 1)), options={"position": pos})
         if not env.label(obs[None])[0].any():
             return env.get_sim_state().astype(np.float64)
     raise WorkError(f"{env.env_id}: no free start outside the regions in {_TRIES} draws")
