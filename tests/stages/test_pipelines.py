@@ -108,6 +108,21 @@ def test_second_run_skips_every_stage(smoke):
     assert r.seconds < 60
 
 
+@pytest.mark.parametrize("seed_dir", ["pusht/seed-0", "quadruped/quadruped-lab/seed-0"])
+def test_a_plan_rerun_in_another_process_is_identical(smoke, seed_dir, tmp_path):
+    """The stage's own plan command, run again in a new process, writes the same records:
+    starts included (PushT draws its block pose and the quadruped its yaw at reset)."""
+    out, _ = smoke
+    plans = out / seed_dir / "plans-doppler.jsonl"
+    first, *records = plans.read_text().splitlines()
+    argv = json.loads(first)["provenance"]["argv"]
+    again = tmp_path / "plans.jsonl"
+    argv[argv.index("-o") + 1] = str(again)
+    r = doppler(*argv[1:])
+    assert r.code == 0, r.err[-3000:]
+    assert again.read_text().splitlines()[1:] == records
+
+
 @needs_doppler
 def test_force_reruns_with_the_same_content(smoke, tmp_path):
     """--force reruns every stage (here adding the perturbed rollouts) and, every stage being
