@@ -31,7 +31,7 @@ declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=
 # A step limit in steps, not options, so methods with different option lengths (DOPPLER k = 31,
 # Diffusion Policy 8) get the same time. 600 = twice Diffusion Policy's 300-step push-only limit:
 # these tasks visit up to two regions in order before the push, and at 300 most of DOPPLER's
-# misses were still open (seed 0: 48.7 / 23.3 % at 300 steps, 65.0 / 53.3 % at 600). The env's
+# misses were still open (3 seeds: 46.2 / 34.4 % at 300 steps, 66.3 / 56.1 % at 600). The env's
 # 300 stays the second verdict (report: sat@limit). The 50-option default would run every
 # satisfied episode, which pushes on until the block is home, to 1,550 steps.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4" [small]="--max-steps 600" [paper]="--max-steps 600")
