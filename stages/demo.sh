@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
-# The main job on a small default. Until the Maze2d pipeline lands, it runs the LTL stages
-# on the paper's Maze2d task set: sample it with the committed seed, check it against
-# data/tasks/ (doppler diff exits 1 if they differ), build the training closure and print
-# its summary.
+# The LTL stages alone, in seconds (`make demo` runs the whole Maze2d pipeline): sample the
+# paper's Maze2d task set with the committed seed, check it against data/tasks/ (doppler diff
+# exits 1 if they differ), build the training closure and print its summary.
 set -euo pipefail
 out=${OUT:-runs/demo}
 mkdir -p "$out"
