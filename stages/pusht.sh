@@ -28,13 +28,8 @@ declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# A step limit in steps, not options, so methods with different option lengths (DOPPLER k = 31,
-# Diffusion Policy 8) get the same time. 600 = twice Diffusion Policy's 300-step push-only limit:
-# these tasks visit up to two regions in order before the push, and at 300 most of DOPPLER's
-# misses were still open (3 seeds: 46.2 / 34.4 % at 300 steps, 66.3 / 56.1 % at 600). The env's
-# 300 stays the second verdict (report: sat@limit). The 50-option default would run every
-# satisfied episode, which pushes on until the block is home, to 1,550 steps.
-declare -gA PLAN_FLAGS=([tiny]="--max-options 4" [small]="--max-steps 600" [paper]="--max-steps 600")
+# small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).
+declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # Extra task files planned beside train/test, e.g. the avoidance set (report split 'all'):
 #   PUSHT_EXTRA_TASKS="$TASKS_DIR/pusht-avoid.txt"

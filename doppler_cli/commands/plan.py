@@ -11,7 +11,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -22,6 +22,9 @@ from doppler_cli.commands._tasks import load_tasks
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
 from doppler_cli.planning.methods import method_names
+
+if TYPE_CHECKING:
+    from doppler_cli.envs.base import Env
 
 DEFAULT_STARTS = 10  # DESIGN §7: 10 seeded starts per task
 
@@ -49,6 +52,14 @@ def _stem(path: str) -> str:
         return "stdin"
     name = Path(path).name
     return name[:-4] if name.endswith(".txt") else Path(name).stem
+
+
+def _step_limit(env: Env, max_options: int | None, max_steps: int | None) -> int | None:
+    """--max-steps, else the env's step budget unless --max-options was given (None: the
+    limit is counted in options)."""
+    if max_steps is not None or max_options is not None:
+        return max_steps
+    return env.step_budget
 
 
 @click.command("plan")
@@ -94,10 +105,11 @@ def _stem(path: str) -> str:
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
               help="Step limit in options: the episode stops after MAX_OPTIONS x REPLAN_EVERY "
-                   "steps (default: the env's option budget, 50; 100 for the quadruped rooms, "
-                   "whose routes are longer).")
+                   "steps (default: the env's budget: 50 options; 100 for the quadruped rooms, "
+                   "whose routes are longer; PushT's is 600 steps).")
 @click.option("--max-steps", type=click.IntRange(min=1), default=None,
-              help="Step limit in steps (overrides --max-options).")
+              help="Step limit in steps (overrides --max-options; default: the env's step "
+                   "budget where it has one, PushT 600, else --max-options).")
 @click.option("--episode-limit", type=click.IntRange(min=1), default=None,
               help="Second verdict at this many steps (default: the env's D4RL episode "
                    "limit, 600 for maze2d-medium, 800 for maze2d-large).")
@@ -154,7 +166,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     try:
         config = PlannerConfig(m=m, zeta=zeta, replan_every=replan_every,
                                max_options=max_options or env.option_budget,
-                               max_steps=max_steps,
+                               max_steps=_step_limit(env, max_options, max_steps),
                                episode_limit=episode_limit, batch=batch
                                ).resolve(k, env.max_episode_steps, meth.open_loop)
     except ValueError as exc:

@@ -46,10 +46,13 @@ class Env(ABC):
     action_high: np.ndarray
     max_episode_steps: int
     region_spec: RegionSpec
-    # Options per episode `plan` allows when --max-options is not given: the planner's choice
-    # (the paper states no limit), sized to the domain's routes. 50 options of k steps outlast
-    # Maze2d's and PushT's episodes; a domain with longer routes declares more.
+    # The step limit `plan` uses when neither --max-steps nor --max-options is given: the
+    # planner's choice (the paper states none), sized to the domain's tasks. ``step_budget``
+    # (steps, the same for every method whatever its option length) where the env declares
+    # one, else ``option_budget`` options of the method's replanning interval. 50 options of
+    # k steps outlast Maze2d's episodes; a domain with longer routes declares more.
     option_budget: int = 50
+    step_budget: int | None = None
 
     @abstractmethod
     def reset(

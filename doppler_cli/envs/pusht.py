@@ -112,6 +112,13 @@ class PushTEnv(Env):
     region_spec = pusht_regions()
     # A teleport (the kidnapped-robot perturbation) carries the block: obs dims block x, y.
     teleport_dims = (2, 3)
+    # In steps, so DOPPLER (k = 31) and Diffusion Policy (8-step chunks) get the same time:
+    # twice Diffusion Policy's push-only 300, as these tasks first visit up to two regions in
+    # order. At 300 most of DOPPLER's misses were still open (3 seeds: 46.2 / 34.4 % at 300,
+    # 66.3 / 56.1 % at 600, BENCHMARKS Table II); the env's 300 stays the second verdict.
+    # 50 options would run every satisfied episode, which pushes on until the block is home,
+    # to 1,550 steps.
+    step_budget = 600
 
     def __init__(self, *, render_size: int = 512, friction: float = 0.0,
                  seed: int | None = None) -> None:

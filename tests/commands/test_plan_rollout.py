@@ -266,6 +266,24 @@ def test_without_max_options_the_step_limit_is_the_envs_option_budget(tiny, monk
     assert rec["steps"] <= 2 * k
 
 
+def test_an_env_step_budget_is_counted_in_steps_unless_a_limit_is_given(tiny, monkeypatch,
+                                                                        run_cli):
+    from doppler_cli.envs.maze2d import Maze2dEnv
+
+    monkeypatch.setattr(Maze2dEnv, "step_budget", 40)
+
+    def planner(*flags):
+        monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
+        r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1, *flags)
+        assert r.code == 0, r.err
+        return json.loads(r.out.splitlines()[1])["planner"]
+
+    assert planner()["max_steps"] == 40  # not 50 options x k
+    p = planner("--max-options", 2)
+    assert p["max_steps"] == 2 * p["replan_every"]
+    assert planner("--max-steps", 9)["max_steps"] == 9
+
+
 def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path, monkeypatch,
                                                          capsys):
     import signal
