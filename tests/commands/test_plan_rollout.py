@@ -252,18 +252,24 @@ def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
     assert lines[1]["task"] == "stdin:1" and lines[1]["split"] == "all"
 
 
+def _planner_settings(run_cli, tiny, monkeypatch, *flags) -> dict:
+    """The plan record's planner settings for one task from one start."""
+    monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
+    r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1, *flags)
+    assert r.code == 0, r.err
+    rec = json.loads(r.out.splitlines()[1])
+    assert rec["steps"] <= rec["planner"]["max_steps"]
+    return rec["planner"]
+
+
 def test_without_max_options_the_step_limit_is_the_envs_option_budget(tiny, monkeypatch,
                                                                      run_cli):
     from doppler_cli.envs.maze2d import Maze2dEnv
 
     monkeypatch.setattr(Maze2dEnv, "option_budget", 2)
-    monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
-    r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1)
-    assert r.code == 0, r.err
-    rec = json.loads(r.out.splitlines()[1])
-    k = rec["planner"]["replan_every"]  # the whole option by default
-    assert rec["planner"]["max_options"] == 2 and rec["planner"]["max_steps"] == 2 * k
-    assert rec["steps"] <= 2 * k
+    p = _planner_settings(run_cli, tiny, monkeypatch)
+    k = p["replan_every"]  # the whole option by default
+    assert p["max_options"] == 2 and p["max_steps"] == 2 * k
 
 
 def test_an_env_step_budget_is_counted_in_steps_unless_a_limit_is_given(tiny, monkeypatch,
@@ -271,17 +277,10 @@ def test_an_env_step_budget_is_counted_in_steps_unless_a_limit_is_given(tiny, mo
     from doppler_cli.envs.maze2d import Maze2dEnv
 
     monkeypatch.setattr(Maze2dEnv, "step_budget", 40)
-
-    def planner(*flags):
-        monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
-        r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1, *flags)
-        assert r.code == 0, r.err
-        return json.loads(r.out.splitlines()[1])["planner"]
-
-    assert planner()["max_steps"] == 40  # not 50 options x k
-    p = planner("--max-options", 2)
+    assert _planner_settings(run_cli, tiny, monkeypatch)["max_steps"] == 40  # not 50 x k
+    p = _planner_settings(run_cli, tiny, monkeypatch, "--max-options", 2)
     assert p["max_steps"] == 2 * p["replan_every"]
-    assert planner("--max-steps", 9)["max_steps"] == 9
+    assert _planner_settings(run_cli, tiny, monkeypatch, "--max-steps", 9)["max_steps"] == 9
 
 
 def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path, monkeypatch,
