@@ -11,7 +11,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import click
 
@@ -22,9 +22,6 @@ from doppler_cli.commands._tasks import load_tasks
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
 from doppler_cli.planning.methods import method_names
-
-if TYPE_CHECKING:
-    from doppler_cli.envs.base import Env
 
 DEFAULT_STARTS = 10  # DESIGN §7: 10 seeded starts per task
 
@@ -52,14 +49,6 @@ def _stem(path: str) -> str:
         return "stdin"
     name = Path(path).name
     return name[:-4] if name.endswith(".txt") else Path(name).stem
-
-
-def _step_limit(env: Env, max_options: int | None, max_steps: int | None) -> int | None:
-    """--max-steps, else the env's step budget unless --max-options was given (None: the
-    limit is counted in options)."""
-    if max_steps is not None or max_options is not None:
-        return max_steps
-    return env.step_budget
 
 
 @click.command("plan")
@@ -165,10 +154,11 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     k = meth.horizon(models) - 1
     try:
         config = PlannerConfig(m=m, zeta=zeta, replan_every=replan_every,
-                               max_options=max_options or env.option_budget,
-                               max_steps=_step_limit(env, max_options, max_steps),
+                               max_options=max_options, max_steps=max_steps,
                                episode_limit=episode_limit, batch=batch
-                               ).resolve(k, env.max_episode_steps, meth.open_loop)
+                               ).resolve(k, env.max_episode_steps, meth.open_loop,
+                                         option_budget=env.option_budget,
+                                         step_budget=env.step_budget)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     settings = meth.settings(m, zeta)

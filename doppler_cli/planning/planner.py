@@ -71,28 +71,40 @@ _SAMPLING_TAG = 0x5A3D
 @dataclass(frozen=True)
 class PlannerConfig:
     """Planner settings. ``replan_every`` None means k (the whole option); ``max_steps`` None
-    means ``max_options x replan_every``; ``episode_limit`` None means the env's D4RL limit
-    (the second verdict reported). ``batch`` is the number of episodes advanced together."""
+    means the env's step budget if it has one and ``max_options`` is None, else
+    ``max_options x replan_every`` (``max_options`` None: the env's option budget);
+    ``episode_limit`` None means the env's D4RL limit (the second verdict reported).
+    ``batch`` is the number of episodes advanced together."""
 
     m: int = 4
     zeta: float = 1.0
     replan_every: int | None = None
-    max_options: int = DEFAULT_MAX_OPTIONS
+    max_options: int | None = None
     max_steps: int | None = None
     episode_limit: int | None = None
     batch: int = 64
     control_noise: float = 0.0
     perturb: PerturbConfig | None = None
 
-    def resolve(self, k: int, episode_limit: int, open_loop: bool = False) -> PlannerConfig:
-        """Fill in the defaults for options of k steps; ValueError for impossible values."""
+    def resolve(self, k: int, episode_limit: int, open_loop: bool = False, *,
+                option_budget: int = DEFAULT_MAX_OPTIONS, step_budget: int | None = None
+                ) -> PlannerConfig:
+        """Fill in the defaults for options of k steps and the env's limits
+        (``Env.max_episode_steps``, ``option_budget``, ``step_budget``); ValueError for
+        impossible values."""
         every = k if self.replan_every is None else int(self.replan_every)
         if not 1 <= every <= k:
             raise ValueError(f"replan-every must be in 1..{k} (an option has k = {k} steps), "
                              f"got {every}")
         if open_loop:
             every = k
-        max_steps = self.max_steps if self.max_steps is not None else self.max_options * every
+        options = option_budget if self.max_options is None else int(self.max_options)
+        if self.max_steps is not None:
+            max_steps = self.max_steps
+        elif self.max_options is None and step_budget is not None:
+            max_steps = step_budget
+        else:
+            max_steps = options * every
         if max_steps < 1:
             raise ValueError(f"the step limit must be >= 1, got {max_steps}")
         if self.m < 1:
@@ -101,7 +113,7 @@ class PlannerConfig:
             raise ValueError(f"batch must be >= 1, got {self.batch}")
         if self.control_noise < 0:
             raise ValueError("control noise must be >= 0")
-        return replace(self, replan_every=every, max_steps=int(max_steps),
+        return replace(self, replan_every=every, max_options=options, max_steps=int(max_steps),
                        episode_limit=int(self.episode_limit or episode_limit))
 
     def to_dict(self) -> dict[str, Any]:

@@ -179,3 +179,11 @@ def test_config_refuses_impossible_settings():
         PlannerConfig(replan_every=8).resolve(K, 600)
     cfg = PlannerConfig().resolve(K, 600)
     assert (cfg.replan_every, cfg.max_steps, cfg.episode_limit) == (7, 350, 600)
+
+
+def test_the_envs_budgets_apply_only_where_no_limit_is_given():
+    assert PlannerConfig().resolve(K, 600, option_budget=3).max_steps == 3 * K
+    assert PlannerConfig().resolve(K, 600, step_budget=40).max_steps == 40
+    assert PlannerConfig(max_options=2).resolve(K, 600, step_budget=40).max_steps == 2 * K
+    assert PlannerConfig(max_steps=9).resolve(K, 600, option_budget=3, step_budget=40
+                                              ).max_steps == 9
