@@ -82,6 +82,10 @@ from doppler_cli.commands._training import (
                    "the formula AND a manipulation goal (pusht: R = clip(coverage/0.95, 0, 1); "
                    "the formula true then stays open until R = 1). Default: the env's (pusht "
                    "0.5, others 0; >0 is refused on envs without a task reward).")
+@click.option("--true-share", type=float, default=None,
+              help="Where a task reward is on (pusht): the share of each batch's formulas set "
+                   "to true, whose Q(s, true, o) alone steers the manipulation once the formula "
+                   "is satisfied (default: drawn uniformly with the closure's other formulas).")
 @checkpoint_options(
     checkpoint_every="Save the training state every N steps (preset: 100 / 1000 / 5000).",
     log_every="Write a metrics record every N steps (default 10 / 100 / 100).")
@@ -101,7 +105,8 @@ def train_critic_command(
     shared_encoder: bool | None,
     bank_states: int | None, bank_chunks: int | None, bank_refresh: int | None,
     sample_batch: int | None, holdout: float | None, eval_pairs: int | None,
-    task_reward_weight: float | None, checkpoint_every: int | None, log_every: int | None,
+    task_reward_weight: float | None, true_share: float | None, checkpoint_every: int | None,
+    log_every: int | None,
     resume: bool, preview: bool,
     preview_formula: str | None, device: str, threads: int | None, force: bool,
     seed: int | None,
@@ -136,7 +141,8 @@ def train_critic_command(
         "shared_encoder": shared_encoder,
         "bank_states": bank_states, "bank_chunks": bank_chunks, "bank_refresh": bank_refresh,
         "sample_batch": sample_batch, "holdout": holdout, "eval_pairs": eval_pairs,
-        "task_reward_weight": task_reward_weight, "checkpoint_every": checkpoint_every,
+        "task_reward_weight": task_reward_weight, "true_share": true_share,
+        "checkpoint_every": checkpoint_every,
         "log_every": log_every,
     })
     check_threads(threads)

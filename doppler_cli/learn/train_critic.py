@@ -163,6 +163,10 @@ class CriticTrainConfig:
     # (learn.transitions; PushT). None = the env's default (0 without a task reward), filled
     # in by train() so checkpoints record the value used.
     task_reward_weight: float | None = None
+    # Share of each batch's formulas set to φ = true where the task reward is on (None: drawn
+    # uniformly with the others, 1 of |pool|). The push after φ is satisfied runs on
+    # Q(s, true, o) alone, and every satisfied formula bootstraps on it.
+    true_share: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -225,6 +229,8 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
             math.isfinite(cfg.task_reward_weight) and cfg.task_reward_weight >= 0):
         raise InputError(f"--task-reward-weight must be a number >= 0, got "
                          f"{cfg.task_reward_weight}")
+    if cfg.true_share is not None and not 0.0 <= cfg.true_share <= 1.0:
+        raise InputError(f"--true-share must be in [0, 1], got {cfg.true_share}")
     if cfg.bank_states % cfg.bank_chunks:
         raise InputError(f"--bank-states {cfg.bank_states} must be a multiple of "
                          f"--bank-chunks {cfg.bank_chunks}")
@@ -233,14 +239,34 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
 
 def with_task_reward(config: CriticTrainConfig, env_id: str) -> CriticTrainConfig:
     """``config`` with ``task_reward_weight`` resolved for ``env_id`` (None -> the env's
-    default); InputError for a weight > 0 on an env without a task reward."""
+    default); InputError for a weight > 0 on an env without a task reward, and for a
+    ``true_share`` where no task reward is on."""
     w = config.task_reward_weight
     if w is None:
-        return dataclasses.replace(config, task_reward_weight=default_task_reward_weight(env_id))
-    if w > 0 and env_task_reward(env_id) is None:
+        w = default_task_reward_weight(env_id)
+    elif w > 0 and env_task_reward(env_id) is None:
         raise InputError(f"--task-reward-weight {w:g}: env '{env_id}' has no task reward "
                          "besides the formula (only pusht has one)")
+    if config.true_share is not None and not w > 0:
+        raise InputError(f"--true-share {config.true_share:g}: env '{env_id}' trains without a "
+                         "task reward, where the formula true is terminal and never drawn")
     return dataclasses.replace(config, task_reward_weight=float(w))
+
+
+def draw_formulas(pool: np.ndarray, n: int, generator: torch.Generator, *,
+                  true_index: int | None = None, true_share: float | None = None
+                  ) -> np.ndarray:
+    """``n`` closure rows drawn uniformly from ``pool``; with ``true_share`` the rows are
+    ``true_index`` with that probability instead (and uniform over the rest of the pool
+    otherwise)."""
+    if true_share is None or true_index is None:
+        return pool[torch.randint(len(pool), (n,), generator=generator).numpy()]
+    rest = pool[pool != true_index]
+    phi = rest[torch.randint(len(rest), (n,), generator=generator).numpy()] if len(rest) \
+        else np.full(n, true_index, dtype=pool.dtype)
+    is_true = torch.rand(n, generator=generator).numpy() < true_share
+    phi[is_true] = true_index
+    return phi
 
 
 def task_rewards_of(env_id: str, obs: np.ndarray, chunk: int = 65536) -> np.ndarray | None:
@@ -649,7 +675,7 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: CriticTrai
                    model_config=critic_config.to_dict(), model_what="critic", seed=seed,
                    world=world,
                    # states written before the setting existed trained without a task reward
-                   defaults={"task_reward_weight": 0.0})
+                   defaults={"task_reward_weight": 0.0, "true_share": None})
 
 
 # -- the loop -----------------------------------------------------------------------------------
@@ -764,6 +790,7 @@ def train(
             # The task goes on after the formula is satisfied (learn.transitions): the critic
             # must know Q(s, true, o), which every satisfied formula bootstraps on.
             pool = np.sort(np.append(pool, closure.true_index))
+        true_row = int(closure.true_index) if weight > 0 else None
         # Held-out sign agreement stays an LTL-only measure (Monte-Carlo LTL outcomes).
         held_pool = np.nonzero(~closure.terminal)[0]
         graphs = FormulaGraphs(closure.formulas, closure.propositions, device=dd.device)
@@ -833,7 +860,8 @@ def train(
                     source.maintain(step)
                     gen = key_generator(seed, dd.rank, _TAG_STEP, step)
                     which, proposals = source.batch(batch, gen, step)
-                    phi = pool[torch.randint(len(pool), (batch,), generator=gen).numpy()]
+                    phi = draw_formulas(pool, batch, gen, true_index=true_row,
+                                        true_share=config.true_share)
                     w_np = which.cpu().numpy()
                     r_np, d_np, nxt_np = table.lookup(w_np, phi)
                     win = run.windows(which)
@@ -903,7 +931,7 @@ def train(
                 "steps": step, "final_td_loss": last.get("td_loss"), "seed": seed,
                 "batch_size": config.batch_size, "targets": config.targets,
                 "world_size": dd.world, "k": k, "gamma": config.gamma,
-                "task_reward_weight": weight,
+                "task_reward_weight": weight, "true_share": config.true_share,
                 "reward": ("r_LTL + w (R(s_k) - R(s_0)), R = clip(coverage / 0.95, 0, 1); "
                            "true is terminal only once R = 1" if weight > 0 else "r_LTL"),
                 "label_convention": "option from row i is charged with labels of rows "

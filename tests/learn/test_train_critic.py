@@ -13,6 +13,7 @@ from doppler_cli.learn.train_critic import (
     BankTargets,
     CriticData,
     bellman_targets,
+    draw_formulas,
     resolve_config,
     td_targets,
     train,
@@ -228,6 +229,7 @@ def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
     ("env", "pusht"),
     ("missing", "no such file"),
     ("preview", "--preview-formula"),
+    ("true-share", "--true-share"),
 ])
 def test_cli_bad_input_is_exit_2_in_one_line(maze_inputs, run_cli, case, message):
     d = maze_inputs
@@ -240,6 +242,8 @@ def test_cli_bad_input_is_exit_2_in_one_line(maze_inputs, run_cli, case, message
         args[args.index("--diffusion") + 1] = str(d / "pusht.pt")
     elif case == "preview":  # refused before any training
         args += ["--preview", "--preview-formula", "~p0 U ("]
+    elif case == "true-share":  # Maze2d has no task reward: true is terminal, never drawn
+        args += ["--true-share", "0.3"]
     else:
         args[args.index("--closure") + 1] = str(d / "nope.json")
     assert_one_line_error(run_cli(*args), message)
@@ -297,6 +301,37 @@ def _slides(start_obs: torch.Tensor) -> torch.Tensor:
             out[:, j, t, 2:] = _slide_obs(d)
             d = np.clip(d + PUSH_STEP * s, 0.0, 90.0)
     return torch.as_tensor(out, dtype=torch.float32)
+
+
+def test_formulas_are_uniform_over_the_pool_unless_true_has_a_share():
+    pool = np.array([0, 2, 3, 5, 7])  # row 5 stands for true
+    gen = torch.Generator().manual_seed(0)
+    uniform = draw_formulas(pool, 20_000, gen)
+    assert set(uniform) == set(pool)
+    assert np.allclose(np.bincount(uniform, minlength=8)[pool] / 20_000, 0.2, atol=0.015)
+    gen = torch.Generator().manual_seed(0)
+    shared = draw_formulas(pool, 20_000, gen, true_index=5, true_share=0.4)
+    counts = np.bincount(shared, minlength=8)
+    assert abs(counts[5] / 20_000 - 0.4) < 0.015
+    # the rest is uniform over the other formulas: 0.6 / 4 each
+    assert np.allclose(counts[[0, 2, 3, 7]] / 20_000, 0.15, atol=0.015)
+    assert (draw_formulas(pool, 50, gen, true_index=5, true_share=1.0) == 5).all()
+    assert not (draw_formulas(pool, 500, gen, true_index=5, true_share=0.0) == 5).any()
+
+
+def test_true_share_is_checked():
+    from doppler_cli.errors import InputError
+    from doppler_cli.learn.train_critic import with_task_reward
+
+    with pytest.raises(InputError, match="--true-share"):
+        resolve_config("tiny", {"true_share": 1.5})
+    cfg = resolve_config("tiny", {"true_share": 0.25})
+    assert with_task_reward(cfg, "pusht").true_share == 0.25
+    with pytest.raises(InputError, match="without a task reward"):
+        with_task_reward(cfg, "maze2d-medium")
+    with pytest.raises(InputError, match="without a task reward"):
+        with_task_reward(resolve_config("tiny", {"true_share": 0.25,
+                                                 "task_reward_weight": 0.0}), "pusht")
 
 
 def test_pusht_critic_prefers_pushing_toward_the_goal(tmp_path):
