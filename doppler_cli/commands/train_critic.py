@@ -86,6 +86,11 @@ from doppler_cli.commands._training import (
               help="Where a task reward is on (pusht): the share of each batch's formulas set "
                    "to true, whose Q(s, true, o) alone steers the manipulation once the formula "
                    "is satisfied (default: drawn uniformly with the closure's other formulas).")
+@click.option("--task-reward-phase", type=click.Choice(["always", "satisfied"]), default=None,
+              help="Under which formulas the push's progress is rewarded: always (r_LTL + w "
+                   "ΔR for every formula) or satisfied (w ΔR under true only: visit the "
+                   "regions, then push; the push's value still reaches every formula through "
+                   "the bootstrap on true). Default: always.")
 @checkpoint_options(
     checkpoint_every="Save the training state every N steps (preset: 100 / 1000 / 5000).",
     log_every="Write a metrics record every N steps (default 10 / 100 / 100).")
@@ -105,7 +110,8 @@ def train_critic_command(
     shared_encoder: bool | None,
     bank_states: int | None, bank_chunks: int | None, bank_refresh: int | None,
     sample_batch: int | None, holdout: float | None, eval_pairs: int | None,
-    task_reward_weight: float | None, true_share: float | None, checkpoint_every: int | None,
+    task_reward_weight: float | None, true_share: float | None,
+    task_reward_phase: str | None, checkpoint_every: int | None,
     log_every: int | None,
     resume: bool, preview: bool,
     preview_formula: str | None, device: str, threads: int | None, force: bool,
@@ -142,6 +148,7 @@ def train_critic_command(
         "bank_states": bank_states, "bank_chunks": bank_chunks, "bank_refresh": bank_refresh,
         "sample_batch": sample_batch, "holdout": holdout, "eval_pairs": eval_pairs,
         "task_reward_weight": task_reward_weight, "true_share": true_share,
+        "task_reward_phase": task_reward_phase,
         "checkpoint_every": checkpoint_every,
         "log_every": log_every,
     })

@@ -115,6 +115,7 @@ from .run import (
 )
 from .train_diffusion import TrainingData
 from .transitions import (
+    TASK_PHASES,
     TransitionTable,
     default_task_reward_weight,
     env_task_reward,
@@ -167,6 +168,9 @@ class CriticTrainConfig:
     # uniformly with the others, 1 of |pool|). The push after φ is satisfied runs on
     # Q(s, true, o) alone, and every satisfied formula bootstraps on it.
     true_share: float | None = None
+    # Under which formulas the push's progress is rewarded: "always" (r_LTL + w ΔR for every
+    # φ) or "satisfied" (w ΔR under φ = true only: visit the regions, then push).
+    task_reward_phase: str = "always"
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -231,6 +235,9 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
                          f"{cfg.task_reward_weight}")
     if cfg.true_share is not None and not 0.0 <= cfg.true_share <= 1.0:
         raise InputError(f"--true-share must be in [0, 1], got {cfg.true_share}")
+    if cfg.task_reward_phase not in TASK_PHASES:
+        raise InputError(f"--task-reward-phase must be one of {', '.join(TASK_PHASES)}, got "
+                         f"'{cfg.task_reward_phase}'")
     if cfg.bank_states % cfg.bank_chunks:
         raise InputError(f"--bank-states {cfg.bank_states} must be a multiple of "
                          f"--bank-chunks {cfg.bank_chunks}")
@@ -250,6 +257,9 @@ def with_task_reward(config: CriticTrainConfig, env_id: str) -> CriticTrainConfi
     if config.true_share is not None and not w > 0:
         raise InputError(f"--true-share {config.true_share:g}: env '{env_id}' trains without a "
                          "task reward, where the formula true is terminal and never drawn")
+    if config.task_reward_phase != "always" and not w > 0:
+        raise InputError(f"--task-reward-phase {config.task_reward_phase}: env '{env_id}' "
+                         "trains without a task reward")
     return dataclasses.replace(config, task_reward_weight=float(w))
 
 
@@ -675,7 +685,8 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: CriticTrai
                    model_config=critic_config.to_dict(), model_what="critic", seed=seed,
                    world=world,
                    # states written before the setting existed trained without a task reward
-                   defaults={"task_reward_weight": 0.0, "true_share": None})
+                   defaults={"task_reward_weight": 0.0, "true_share": None,
+                             "task_reward_phase": "always"})
 
 
 # -- the loop -----------------------------------------------------------------------------------
@@ -783,7 +794,8 @@ def train(
         t_table = time.perf_counter()
         task_rows = task_rewards_of(data.base.env_id, data.obs) if weight > 0 else None
         table = TransitionTable.build(closure, assign, train_starts, k, config.gamma,
-                                      task_rewards=task_rows, task_weight=weight)
+                                      task_rewards=task_rows, task_weight=weight,
+                                      task_phase=config.task_reward_phase)
         table_s = time.perf_counter() - t_table
         pool = np.nonzero(~closure.terminal)[0]
         if weight > 0:
@@ -814,8 +826,9 @@ def train(
                 f"targets {source.mode}"
                 + (f" (bank of {config.bank_states} x {config.n_targets})"
                    if source.mode == "bank" else "")
-                + (f"; reward r_LTL + {weight:g} x task progress, true open until the task "
-                   "is done" if weight > 0 else ""))
+                + (f"; reward r_LTL + {weight:g} x task progress"
+                   + (" under true only" if config.task_reward_phase == "satisfied" else "")
+                   + ", true open until the task is done" if weight > 0 else ""))
         t_start = time.perf_counter()  # the bank's first fill counts as training time
         source.setup(run, seed, dd.rank, step)
         provenance = make_provenance(
@@ -932,8 +945,12 @@ def train(
                 "batch_size": config.batch_size, "targets": config.targets,
                 "world_size": dd.world, "k": k, "gamma": config.gamma,
                 "task_reward_weight": weight, "true_share": config.true_share,
-                "reward": ("r_LTL + w (R(s_k) - R(s_0)), R = clip(coverage / 0.95, 0, 1); "
-                           "true is terminal only once R = 1" if weight > 0 else "r_LTL"),
+                "task_reward_phase": config.task_reward_phase,
+                "reward": ("r_LTL + w (R(s_k) - R(s_0))"
+                           + (" under phi = true only" if config.task_reward_phase == "satisfied"
+                              else "")
+                           + ", R = clip(coverage / 0.95, 0, 1); true is terminal only once "
+                           "R = 1" if weight > 0 else "r_LTL"),
                 "label_convention": "option from row i is charged with labels of rows "
                                     "i+1..i+k (learn.transitions)",
                 "inputs": inputs, "closure_formulas": len(closure),

@@ -39,6 +39,11 @@ env). Then, for a window from row i to row i+k:
 * ``r = r_LTL(φ, labels) + w · (R(s_{i+k}) − R(s_i))`` (the LTL part exactly as above; the
   push's progress is not discounted inside the window, and summed along a chain it telescopes
   to w times the push made);
+* with phase ``satisfied`` (``--task-reward-phase``) the push's part counts only under
+  φ = ``true``: the regions are visited first and the manipulation completed after (the
+  paper's Fig. 3 order), so pushing never competes with reaching a region the goal pose
+  covers (PushT's p0 sits at the goal T's centre); the value of the push still reaches every
+  formula through the bootstrap on Q(s_k, true, ·) once it is satisfied;
 * ``true`` is no longer absorbing: the task still wants the push finished, so an episode whose
   formula became true runs on with φ = ``true`` (LTL reward 0 from then on) and the critic is
   trained on φ = ``true`` too (it is added to the training formulas);
@@ -64,6 +69,7 @@ __all__ = [
     "TaskProgress",
     "TransitionTable",
     "Transitions",
+    "TASK_PHASES",
     "default_task_reward_weight",
     "env_task_reward",
     "monte_carlo_outcomes",
@@ -73,6 +79,9 @@ __all__ = [
     "unique_sequences",
     "window_assignments",
 ]
+
+# Under which formulas the task's progress is rewarded (module docstring).
+TASK_PHASES = ("always", "satisfied")
 
 # Envs with a task reward besides the formula: env id -> module exposing ``task_reward(obs)``
 # (vectorized, values in [0, 1], 1 = the manipulation is finished) and
@@ -221,15 +230,19 @@ class TransitionTable:
     gamma: float
     task: TaskProgress | None = None
     task_weight: float = 0.0
+    task_phase: str = "always"
     true_index: int = -1
     false_index: int = -1
 
     @classmethod
     def build(cls, closure: Closure, assign: np.ndarray, starts: np.ndarray, k: int,
               gamma: float, *, task_rewards: np.ndarray | None = None,
-              task_weight: float = 0.0) -> TransitionTable:
+              task_weight: float = 0.0, task_phase: str = "always") -> TransitionTable:
         """Tabulate all windows starting at ``starts`` against all closure formulas;
-        ``task_rewards`` (T,) per-row R(s) with ``task_weight`` w > 0 add the task's part."""
+        ``task_rewards`` (T,) per-row R(s) with ``task_weight`` w > 0 add the task's part,
+        under every formula (``task_phase`` "always") or under ``true`` only ("satisfied")."""
+        if task_phase not in TASK_PHASES:
+            raise ValueError(f"task_phase must be one of {TASK_PHASES}, got {task_phase!r}")
         uniq, inverse = unique_sequences(window_assignments(assign, starts, k))
         formulas = np.arange(len(closure), dtype=np.int64)
         tr = progress_windows(closure, formulas[None, :], uniq[:, None, :], gamma)
@@ -241,7 +254,7 @@ class TransitionTable:
             task = task_progress(task_rewards, starts, k)
         return cls(sequence=inverse, reward=tr.reward.astype(np.float32), done=tr.done,
                    next_formula=tr.next_formula, k=k, gamma=float(gamma), task=task,
-                   task_weight=weight if task is not None else 0.0,
+                   task_weight=weight if task is not None else 0.0, task_phase=task_phase,
                    true_index=closure.true_index, false_index=closure.false_index)
 
     @property
@@ -264,8 +277,10 @@ class TransitionTable:
         reward, done, nxt = self.reward[u, f], self.done[u, f], self.next_formula[u, f]
         if self.task is None:
             return reward, done, nxt
-        reward = (reward.astype(np.float64) + self.task_weight * self.task.progress[w]
-                  ).astype(np.float32)
+        push = self.task.progress[w]
+        if self.task_phase == "satisfied":
+            push = np.where(f == self.true_index, push, 0.0)
+        reward = (reward.astype(np.float64) + self.task_weight * push).astype(np.float32)
         # true is not the end while the push is unfinished (module docstring).
         done = (nxt == self.false_index) | ((nxt == self.true_index) & self.task.success[w])
         return reward, done, nxt

@@ -229,6 +229,42 @@ def test_zero_weight_is_bit_identical_to_the_ltl_table(closure):
     assert b.task is None
 
 
+def test_satisfied_phase_rewards_the_push_under_true_only():
+    from doppler_cli.envs.pusht import GOAL_POSE, task_reward
+
+    closure = _pusht_closure()
+    k, w = 3, 0.5
+    g = np.array(GOAL_POSE)
+    poses = np.array([g + [60, 0, 0], g + [45, 0, 0], g + [30, 0, 0], g + [15, 0, 0],
+                      g, g, g, g])
+    labels = np.zeros((8, 4), np.uint8)
+    labels[2, 0] = 1
+    assign = closure.assignment_indices(labels)
+    starts = np.arange(0, 8 - k)
+    rows = task_reward(_block_obs(poses))
+    kw = dict(task_rewards=rows, task_weight=w)
+    always = TransitionTable.build(closure, assign, starts, k, GAMMA, **kw)
+    after = TransitionTable.build(closure, assign, starts, k, GAMMA, task_phase="satisfied", **kw)
+    plain = TransitionTable.build(closure, assign, starts, k, GAMMA)
+    until = closure.index(parse("~p1 U p0", closure.propositions))
+    t_idx = closure.true_index
+    for i in starts:
+        # before the formula is satisfied: the LTL reward alone, done and φ_k as with pushing
+        r, d, nxt = after.lookup(np.array([i]), np.array([until]))
+        r0, _, nxt0 = plain.lookup(np.array([i]), np.array([until]))
+        _, d1, _ = always.lookup(np.array([i]), np.array([until]))
+        assert r[0] == pytest.approx(float(r0[0]), abs=1e-7) and nxt[0] == nxt0[0]
+        assert d[0] == d1[0]
+        # under true: the push's progress, as with phase "always"
+        r, d, _ = after.lookup(np.array([i]), np.array([t_idx]))
+        r1, d1, _ = always.lookup(np.array([i]), np.array([t_idx]))
+        assert r[0] == pytest.approx(w * (_reward_of(poses[i + k]) - _reward_of(poses[i])),
+                                     abs=1e-6)
+        assert r[0] == r1[0] and d[0] == d1[0]
+    with pytest.raises(ValueError, match="task_phase"):
+        TransitionTable.build(closure, assign, starts, k, GAMMA, task_phase="later", **kw)
+
+
 def test_task_reward_weights_per_env():
     from doppler_cli.errors import InputError
     from doppler_cli.learn.train_critic import resolve_config, with_task_reward
@@ -243,3 +279,9 @@ def test_task_reward_weights_per_env():
         with_task_reward(resolve_config("tiny", {"task_reward_weight": 1.0}), "maze2d-medium")
     with pytest.raises(InputError, match="task-reward-weight"):
         resolve_config("tiny", {"task_reward_weight": -1.0})
+    with pytest.raises(InputError, match="--task-reward-phase"):
+        resolve_config("tiny", {"task_reward_phase": "later"})
+    after = resolve_config("tiny", {"task_reward_phase": "satisfied"})
+    assert with_task_reward(after, "pusht").task_reward_phase == "satisfied"
+    with pytest.raises(InputError, match="without a task reward"):
+        with_task_reward(after, "quadruped-lab")
