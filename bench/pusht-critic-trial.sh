@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# PushT critic trials at the small preset (BENCHMARKS.md, Table II "Tried:"), with the
+# commands of stages/pusht.sh (doppler only, no perturbation, no video):
+#   bench/pusht-critic-trial.sh data          collect + label + closure into runs/pusht-small-600
+#   bench/pusht-critic-trial.sh diffusion S   option diffusion of seed S
+#   bench/pusht-critic-trial.sh critic S NAME [FLAGS...]
+#       train-critic FLAGS on seed S's diffusion model into runs/pusht-NAME/seed-S (NAME base:
+#       the preset, into runs/pusht-small-600/seed-S), then plan and roll out 36 tasks x 10 starts
+#   bench/pusht-critic-trial.sh plan S NAME [FLAGS...]   plan FLAGS on the base models of seed S
+# Each step skips what is already there; `doppler report` summarizes the rollouts.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[[ $# -ge 1 ]] || { sed -n 2,10p "$0" >&2; exit 2; }
+B=.venv/bin/doppler
+D=runs/pusht-small-600
+T=data/tasks
+case $1 in
+  data)
+    mkdir -p $D
+    [[ -e $D/data.zarr/data/labels ]] || { $B collect --env pusht --steps 200000 --seed 0 -o $D/data.zarr --force; $B label $D/data.zarr; }
+    [[ -e $D/closure.json ]] || $B closure $T/pusht-until-train.txt --env pusht -o $D/closure.json ;;
+  diffusion)
+    S=$2; mkdir -p $D/seed-$S
+    [[ -e $D/seed-$S/diffusion.pt ]] || $B train-diffusion $D/data.zarr -o $D/seed-$S/diffusion.pt --preset small --threads 1 --seed $S --resume ;;
+  critic)
+    S=$2; NAME=$3; shift 3
+    R=runs/pusht-$NAME/seed-$S; [[ $NAME == base ]] && R=$D/seed-$S
+    mkdir -p $R
+    [[ -e $R/diffusion.pt ]] || ln -s "$(realpath $D/seed-$S/diffusion.pt)" $R/diffusion.pt
+    [[ -e $R/critic.pt ]] || $B train-critic $D/data.zarr --diffusion $R/diffusion.pt --closure $D/closure.json -o $R/critic.pt --preset small --threads 1 --seed $S --resume "$@"
+    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 -o $R/plans-doppler.jsonl
+    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
+  plan)  # plan-time variant NAME on the base models of seed S
+    S=$2; NAME=$3; shift 3
+    R=runs/pusht-$NAME/seed-$S; mkdir -p $R
+    for m in diffusion critic; do [[ -e $R/$m.pt ]] || ln -s "$(realpath $D/seed-$S/$m.pt)" $R/$m.pt; done
+    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 "$@" -o $R/plans-doppler.jsonl
+    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
+  *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic, plan)" >&2; exit 2 ;;
+esac
