@@ -6,11 +6,11 @@
 #   bench/pusht-critic-trial.sh critic S NAME [FLAGS...]
 #       train-critic FLAGS on seed S's diffusion model into runs/pusht-NAME/seed-S (NAME base:
 #       the preset, into runs/pusht-small-600/seed-S), then plan and roll out 36 tasks x 10 starts
-#   bench/pusht-critic-trial.sh plan S NAME [FLAGS...]   plan FLAGS on the base models of seed S
 # Each step skips what is already there; `doppler report` summarizes the rollouts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[[ $# -ge 1 ]] || { sed -n 2,10p "$0" >&2; exit 2; }
+usage() { sed -n 2,9p "$0" >&2; exit 2; }
+[[ $# -ge 1 ]] || usage
 B=.venv/bin/doppler
 D=runs/pusht-small-600
 T=data/tasks
@@ -20,9 +20,11 @@ case $1 in
     [[ -e $D/data.zarr/data/labels ]] || { $B collect --env pusht --steps 200000 --seed 0 -o $D/data.zarr --force; $B label $D/data.zarr; }
     [[ -e $D/closure.json ]] || $B closure $T/pusht-until-train.txt --env pusht -o $D/closure.json ;;
   diffusion)
+    [[ $# -ge 2 ]] || usage
     S=$2; mkdir -p $D/seed-$S
     [[ -e $D/seed-$S/diffusion.pt ]] || $B train-diffusion $D/data.zarr -o $D/seed-$S/diffusion.pt --preset small --threads 1 --seed $S --resume ;;
   critic)
+    [[ $# -ge 3 ]] || usage
     S=$2; NAME=$3; shift 3
     R=runs/pusht-$NAME/seed-$S; [[ $NAME == base ]] && R=$D/seed-$S
     mkdir -p $R
@@ -30,11 +32,5 @@ case $1 in
     [[ -e $R/critic.pt ]] || $B train-critic $D/data.zarr --diffusion $R/diffusion.pt --closure $D/closure.json -o $R/critic.pt --preset small --threads 1 --seed $S --resume "$@"
     [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 -o $R/plans-doppler.jsonl
     [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
-  plan)  # plan-time variant NAME on the base models of seed S
-    S=$2; NAME=$3; shift 3
-    R=runs/pusht-$NAME/seed-$S; mkdir -p $R
-    for m in diffusion critic; do [[ -e $R/$m.pt ]] || ln -s "$(realpath $D/seed-$S/$m.pt)" $R/$m.pt; done
-    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 "$@" -o $R/plans-doppler.jsonl
-    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
-  *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic, plan)" >&2; exit 2 ;;
+  *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic)" >&2; exit 2 ;;
 esac
