@@ -90,6 +90,11 @@ def _stem(path: str) -> str:
               help="M, options sampled per decision (the paper deploys M = 4).")
 @click.option("--zeta", type=float, default=1.0, show_default=True,
               help="Diversity guidance scale zeta of Algorithm 2 (doppler only).")
+@click.option("--critic-value", type=click.Choice(["q1", "min", "mean"]), default="q1",
+              show_default=True,
+              help="Which value of the twin critic ranks the M options (doppler, "
+                   "doppler-iid): q1 (Algorithm 1's argmax Q1), min (min(Q1, Q2), the "
+                   "clipped double-Q value) or mean. Recorded in the plan records.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -114,7 +119,8 @@ def _stem(path: str) -> str:
 @force_option
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
-                 split: str | None, m: int, zeta: float, replan_every: int | None,
+                 split: str | None, m: int, zeta: float, critic_value: str,
+                 replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -130,7 +136,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     """
     from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
     from doppler_cli.envs.registry import make
-    from doppler_cli.planning.methods import get_method, load_models
+    from doppler_cli.planning.methods import OptionMethod, get_method, load_models
     from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes
     from doppler_cli.planning.records import plan_record, split_of
     from doppler_cli.planning.starts import start_state
@@ -149,6 +155,9 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
         tasks_by_file.append((path, tasks[:n_tasks] if n_tasks else tasks))
     dev = setup_torch(device, threads)
     meth = get_method(method)
+    if critic_value != "q1" and not isinstance(meth, OptionMethod):
+        raise InputError(f"--critic-value {critic_value}: method '{method}' does not rank "
+                         "options by the critic (doppler and doppler-iid do)")
     models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
     check_propositions(props, models)
     k = meth.horizon(models) - 1
@@ -162,6 +171,8 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     except ValueError as exc:
         raise InputError(str(exc)) from None
     settings = meth.settings(m, zeta)
+    if critic_value != "q1":  # absent = q1, so default records are those of earlier versions
+        settings["value"] = critic_value
 
     specs: list[EpisodeSpec] = []
     meta: dict[str, tuple[str, int]] = {}

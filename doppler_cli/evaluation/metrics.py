@@ -44,6 +44,8 @@ METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", 
            "roll_steps", "roll_sat_limit", "replans", "perturbations", "plan_score",
            "roll_score")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
+# Settings a record carries only when not at their default (plan --critic-value).
+OPTIONAL_SETTINGS = {"value": "q1"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
@@ -73,6 +75,7 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
         defaults = get_method(method).settings(DEFAULT_SETTINGS["m"], DEFAULT_SETTINGS["zeta"])
     except InputError:  # results of a method this install does not know
         defaults = dict(DEFAULT_SETTINGS)
+    defaults = {**OPTIONAL_SETTINGS, **defaults}
     diff = {k: v for k, v in settings.items() if k in defaults and v != defaults[k]}
     if not diff:
         return method

@@ -224,7 +224,8 @@ class Method(ABC):
 @dataclass
 class OptionMethod(Method):
     """Propose M options per state with the diffusion model and execute the critic's argmax:
-    ``o* = argmax_o Q1(s, φ, o)`` (DOPPLER's deployment rule)."""
+    ``o* = argmax_o Q1(s, φ, o)`` (DOPPLER's deployment rule). The setting ``value``
+    (``plan --critic-value``; absent = ``q1``) ranks by min(Q1, Q2) or their mean instead."""
 
     propose_fn: Callable[..., torch.Tensor] | None = None
 
@@ -243,7 +244,8 @@ class OptionMethod(Method):
         device = models.device
         start = torch.as_tensor(np.asarray(states, dtype=np.float32), device=device)
         options = self.propose(models, start, settings, generator)
-        q = score(models["critic"].critic, start, list(formulas), options)
+        q = score(models["critic"].critic, start, list(formulas), options,
+                  which=str(settings.get("value", "q1")))
         best = torch.argmax(q, dim=1)
         rows = torch.arange(len(best), device=q.device)
         plans = options[rows, best].detach().cpu().numpy().astype(np.float64)

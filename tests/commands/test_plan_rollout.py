@@ -252,6 +252,25 @@ def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
     assert lines[1]["task"] == "stdin:1" and lines[1]["split"] == "all"
 
 
+def test_critic_value_is_recorded_only_when_not_q1_and_refused_without_a_critic(
+        tiny, monkeypatch, run_cli):
+    def record(*flags):
+        monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
+        r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1,
+                    "--max-options", 2, *flags)
+        assert r.code == 0, r.err
+        return json.loads(r.out.splitlines()[1])
+
+    assert "value" not in record()["settings"]  # default records are as before the flag
+    assert record("--critic-value", "q1")["settings"] == record()["settings"]
+    assert record("--critic-value", "min")["settings"]["value"] == "min"
+    monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
+    r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--method", "diffuser",
+                "--critic-value", "min")
+    assert r.code == 2 and r.err.strip().count("\n") == 0
+    assert "--critic-value" in r.err and "diffuser" in r.err
+
+
 def _planner_settings(run_cli, tiny, monkeypatch, *flags) -> dict:
     """The plan record's planner settings for one task from one start."""
     monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))

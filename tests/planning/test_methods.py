@@ -81,6 +81,38 @@ def test_one_sampler_call_and_one_critic_call_per_batch(run_dir, monkeypatch, na
     assert np.allclose(d.plans[:, 0, 2:], states, atol=1e-5)  # options start at the state
 
 
+@pytest.mark.parametrize("value", ["min", "mean"])
+def test_critic_value_ranks_the_options_by_that_twin_value(run_dir, monkeypatch, value):
+    import doppler_cli.models.critic as critic_mod
+
+    method = get_method("doppler")
+    models = load_models(run_dir, method.requires, env_id=ENV)
+    seen, real_score = {}, critic_mod.score
+
+    def spy(critic, states, formulas, options, **kw):
+        seen["which"] = kw.get("which")
+        seen["options"] = options
+        return real_score(critic, states, formulas, options, **kw)
+
+    monkeypatch.setattr(critic_mod, "score", spy)
+    states = np.array([[1.0, 1.0, 0, 0], [3.0, 3.0, 0, 0]])
+    formulas = [parse("~p2 U p3"), parse("~p0 U (p1 & (~p2 U p4))")]
+    d = method.decide(models, states, formulas, {**method.settings(4, 1.0), "value": value},
+                      torch.Generator().manual_seed(0))
+    assert seen["which"] == value
+    # the twin values, recomputed here from the two heads (Fujimoto et al.'s clipped double Q)
+    critic = models["critic"].critic
+    q1 = real_score(critic, states, formulas, seen["options"], which="q1")
+    q_min = real_score(critic, states, formulas, seen["options"], which="min")
+    q_mean = real_score(critic, states, formulas, seen["options"], which="mean")
+    q2 = 2 * q_mean - q1
+    want = torch.minimum(q1, q2) if value == "min" else 0.5 * (q1 + q2)
+    torch.testing.assert_close(q_min if value == "min" else q_mean, want, atol=1e-5, rtol=0)
+    best = want.argmax(dim=1).numpy()
+    assert np.allclose(d.plans, d.candidates[np.arange(2), best])
+    assert np.allclose(d.scores, want.max(dim=1).values.numpy(), atol=1e-5)
+
+
 @pytest.mark.parametrize("name", ["doppler", "doppler-iid"])
 def test_an_episode_does_not_depend_on_the_batch_it_runs_in(run_dir, name):
     from doppler_cli.envs.registry import make
