@@ -27,7 +27,13 @@ declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
-declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+# The push pays under φ = true only (the regions first, then the push) and true is a quarter
+# of each batch's formulas: +9 points on the training tasks at the small preset over 3 seeds,
+# test tasks and score level (BENCHMARKS.md, Table II). train-critic's own defaults stay the
+# plain r_LTL + w ΔR under every formula.
+PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25"
+declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC" [paper]="$PUSHT_CRITIC")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import ROOT, SMOKE_ARGS, doppler, needs_doppler, run
 
 from doppler_cli.artifacts import open_dataset
@@ -57,6 +58,13 @@ def test_every_domain_makes_its_artifacts(smoke):
             for name in ("diffusion.pt", "critic.pt"):
                 assert (seed / name).stat().st_size > 0, (domain, name)
             assert not (seed / "plan.pt").exists()  # no method asked for a long-horizon model
+            training = torch.load(seed / "critic.pt", weights_only=True)["training"]
+            # PushT's stage critic: the push under true only, true a quarter of the draw
+            want = ({"task_reward_weight": 0.5, "task_reward_phase": "satisfied",
+                     "true_share": 0.25} if domain == "pusht" else
+                    {"task_reward_weight": 0.0, "task_reward_phase": "always",
+                     "true_share": None})
+            assert {k: training[k] for k in want} == want, domain
             plans = (seed / "plans-doppler.jsonl").read_text().splitlines()
             records = [json.loads(x) for x in plans[1:]]
             assert all(p["method"] == "doppler" and p["env"] == env_id for p in records)
