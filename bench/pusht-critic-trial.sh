@@ -5,11 +5,15 @@
 #   bench/pusht-critic-trial.sh diffusion S   option diffusion of seed S
 #   bench/pusht-critic-trial.sh critic S NAME [FLAGS...]
 #       train-critic FLAGS on seed S's diffusion model into runs/pusht-NAME/seed-S (NAME base:
-#       the preset, into runs/pusht-small-600/seed-S), then plan and roll out 36 tasks x 10 starts
+#       train-critic's defaults, the stage's critic before Table II's rerun, into
+#       runs/pusht-small-600/seed-S), then plan and roll out 36 tasks x 10 starts
+#   bench/pusht-critic-trial.sh plan S CRITIC NAME [FLAGS...]
+#       plan (with plan FLAGS) and roll out on the models of `critic S CRITIC` into
+#       runs/pusht-CRITIC-NAME/seed-S (the models linked, not copied)
 # Each step skips what is already there; `doppler report` summarizes the rollouts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-usage() { sed -n 2,9p "$0" >&2; exit 2; }
+usage() { sed -n 2,13p "$0" >&2; exit 2; }
 [[ $# -ge 1 ]] || usage
 B=.venv/bin/doppler
 D=runs/pusht-small-600
@@ -32,5 +36,15 @@ case $1 in
     [[ -e $R/critic.pt ]] || $B train-critic $D/data.zarr --diffusion $R/diffusion.pt --closure $D/closure.json -o $R/critic.pt --preset small --threads 1 --seed $S --resume "$@"
     [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 -o $R/plans-doppler.jsonl
     [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
-  *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic)" >&2; exit 2 ;;
+  plan)
+    [[ $# -ge 4 ]] || usage
+    S=$2; CRITIC=$3; NAME=$4; shift 4
+    SRC=runs/pusht-$CRITIC/seed-$S; [[ $CRITIC == base ]] && SRC=$D/seed-$S
+    R=runs/pusht-$CRITIC-$NAME/seed-$S
+    [[ -e $SRC/critic.pt ]] || { echo "pusht-critic-trial.sh: no $SRC/critic.pt (run: critic $S $CRITIC)" >&2; exit 2; }
+    mkdir -p $R
+    for f in diffusion.pt critic.pt; do [[ -e $R/$f ]] || ln -s "$(realpath $SRC/$f)" $R/$f; done
+    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 "$@" -o $R/plans-doppler.jsonl
+    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
+  *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic, plan)" >&2; exit 2 ;;
 esac
