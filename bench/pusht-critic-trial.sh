@@ -18,6 +18,14 @@ usage() { sed -n 2,13p "$0" >&2; exit 2; }
 B=.venv/bin/doppler
 D=runs/pusht-small-600
 T=data/tasks
+# critic_dir S NAME: the run folder of `critic S NAME`
+critic_dir() { if [[ $2 == base ]]; then echo $D/seed-$1; else echo runs/pusht-$2/seed-$1; fi; }
+# evaluate R S [PLAN FLAGS...]: the stage's doppler plan and rollout on the models in R
+evaluate() {
+  local R=$1 S=$2; shift 2
+  [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 "$@" -o $R/plans-doppler.jsonl
+  [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr
+}
 case $1 in
   data)
     mkdir -p $D
@@ -30,21 +38,19 @@ case $1 in
   critic)
     [[ $# -ge 3 ]] || usage
     S=$2; NAME=$3; shift 3
-    R=runs/pusht-$NAME/seed-$S; [[ $NAME == base ]] && R=$D/seed-$S
+    R=$(critic_dir $S $NAME)
     mkdir -p $R
     [[ -e $R/diffusion.pt ]] || ln -s "$(realpath $D/seed-$S/diffusion.pt)" $R/diffusion.pt
     [[ -e $R/critic.pt ]] || $B train-critic $D/data.zarr --diffusion $R/diffusion.pt --closure $D/closure.json -o $R/critic.pt --preset small --threads 1 --seed $S --resume "$@"
-    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 -o $R/plans-doppler.jsonl
-    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
+    evaluate $R $S ;;
   plan)
     [[ $# -ge 4 ]] || usage
     S=$2; CRITIC=$3; NAME=$4; shift 4
-    SRC=runs/pusht-$CRITIC/seed-$S; [[ $CRITIC == base ]] && SRC=$D/seed-$S
+    SRC=$(critic_dir $S $CRITIC)
     R=runs/pusht-$CRITIC-$NAME/seed-$S
     [[ -e $SRC/critic.pt ]] || { echo "pusht-critic-trial.sh: no $SRC/critic.pt (run: critic $S $CRITIC)" >&2; exit 2; }
     mkdir -p $R
     for f in diffusion.pt critic.pt; do [[ -e $R/$f ]] || ln -s "$(realpath $SRC/$f)" $R/$f; done
-    [[ -e $R/plans-doppler.jsonl ]] || $B plan --ltl-file $T/pusht-until-train.txt --ltl-file $T/pusht-until-test.txt --env pusht --models $R --method doppler --starts 10 --seed $S --threads 1 "$@" -o $R/plans-doppler.jsonl
-    [[ -e $R/rollout-doppler.zarr ]] || $B rollout $R/plans-doppler.jsonl --video 0 --threads 1 --resume -o $R/rollout-doppler.zarr ;;
+    evaluate $R $S "$@" ;;
   *) echo "pusht-critic-trial.sh: unknown step '$1' (data, diffusion, critic, plan)" >&2; exit 2 ;;
 esac
