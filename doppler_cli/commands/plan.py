@@ -95,6 +95,13 @@ def _stem(path: str) -> str:
               help="Which value of the twin critic ranks the M options (doppler, "
                    "doppler-iid): q1 (Algorithm 1's argmax Q1), min (min(Q1, Q2), the "
                    "clipped double-Q value) or mean. Recorded in the plan records.")
+@click.option("--option-select", type=click.Choice(["critic", "progress"]), default="critic",
+              show_default=True,
+              help="How the executed option is chosen among the M (doppler, doppler-iid, "
+                   "q-guidance): critic (Algorithm 1's argmax Q) or progress (first by what "
+                   "the option's own imagined labels do to the formula -- satisfied, "
+                   "progressed, unchanged, violated -- then by Q). Recorded in the plan "
+                   "records, so rollout uses it too.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -120,7 +127,7 @@ def _stem(path: str) -> str:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
-                 replan_every: int | None,
+                 option_select: str, replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -158,6 +165,9 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     if critic_value != "q1" and not isinstance(meth, OptionMethod):
         raise InputError(f"--critic-value {critic_value}: method '{method}' does not rank "
                          "options by the critic (doppler and doppler-iid do)")
+    if option_select != "critic" and not isinstance(meth, OptionMethod):
+        raise InputError(f"--option-select {option_select}: method '{method}' does not "
+                         "choose among options (doppler, doppler-iid and q-guidance do)")
     models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
     check_propositions(props, models)
     k = meth.horizon(models) - 1
@@ -173,6 +183,8 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     settings = meth.settings(m, zeta)
     if critic_value != "q1":  # absent = q1, so default records are those of earlier versions
         settings["value"] = critic_value
+    if option_select != "critic":  # likewise absent = critic
+        settings["select"] = option_select
 
     specs: list[EpisodeSpec] = []
     meta: dict[str, tuple[str, int]] = {}

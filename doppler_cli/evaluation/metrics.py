@@ -44,8 +44,9 @@ METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", 
            "roll_steps", "roll_sat_limit", "replans", "perturbations", "plan_score",
            "roll_score")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
-# Settings a record carries only when not at their default (plan --critic-value).
-OPTIONAL_SETTINGS = {"value": "q1"}
+# Settings a record carries only when not at their default (plan --critic-value,
+# --option-select).
+OPTIONAL_SETTINGS = {"value": "q1", "select": "critic"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")

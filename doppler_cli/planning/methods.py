@@ -190,11 +190,14 @@ def _check_compatible(loaded: Mapping[str, Any]) -> None:
 class Decision:
     """What a method decided for n episodes: the trajectory each executes (data units,
     ``[action, obs]`` rows, row 0 at the decision state), the chosen option's score (the
-    critic's Q, NaN when there is none) and, for option methods, all candidates."""
+    critic's Q, NaN when there is none) and, for option methods, all candidates (n, M, H, D)
+    with their scores ``values`` (n, M), from which the planner may choose by another rule
+    (:mod:`.selection`)."""
 
     plans: np.ndarray
     scores: np.ndarray
     candidates: np.ndarray | None = None
+    values: np.ndarray | None = None
 
 
 class Method(ABC):
@@ -250,7 +253,8 @@ class OptionMethod(Method):
         rows = torch.arange(len(best), device=q.device)
         plans = options[rows, best].detach().cpu().numpy().astype(np.float64)
         return Decision(plans=plans, scores=q[rows, best].detach().cpu().numpy(),
-                        candidates=options.detach().cpu().numpy())
+                        candidates=options.detach().cpu().numpy(),
+                        values=q.detach().cpu().numpy())
 
 
 def _diverse(model: Any, start: torch.Tensor, settings: Mapping[str, Any],

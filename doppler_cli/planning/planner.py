@@ -49,8 +49,9 @@ import torch
 from doppler_cli.envs.base import Env
 from doppler_cli.ltl import Formula, progress, verdict
 
-from .methods import Method, Models
+from .methods import Decision, Method, Models
 from .perturb import PerturbConfig, PerturbEvent, perturb, perturb_rng, schedule
+from .selection import SELECTIONS, select_by_progress
 
 __all__ = [
     "MODES",
@@ -269,6 +270,9 @@ def run_chunk(
 
     noise = config.control_noise
     pert = config.perturb if rollout else None
+    select = str(specs[0].settings.get("select", "critic"))
+    if select not in SELECTIONS:
+        raise ValueError(f"option selection must be one of {SELECTIONS}, got {select!r}")
 
     live: list[_Live] = []
     starts = []
@@ -301,8 +305,12 @@ def run_chunk(
                 and not (rollout and t in live[i].schedule)]
         if need:
             states = np.stack([live[i].obs for i in need])
-            decision = method.decide(models, states, [live[i].phi for i in need],
-                                     specs[need[0]].settings, [live[i].gen for i in need])
+            phis = [live[i].phi for i in need]
+            decision = method.decide(models, states, phis, specs[need[0]].settings,
+                                     [live[i].gen for i in need])
+            if select == "progress":
+                decision = _by_progress(decision, phis, act_dim, config.replan_every,
+                                        label_env.label, sigma)
             for j, i in enumerate(need):
                 ep = live[i]
                 ep.plan = decision.plans[j]
@@ -365,6 +373,20 @@ def run_chunk(
             if _stops(ep.phi, ep.obs, label_env) or t >= config.max_steps:
                 ep.done = True
     return [_finish(ep, act_dim, config.episode_limit) for ep in live]
+
+
+def _by_progress(decision: Decision, phis: list[Formula], act_dim: int, steps: int,
+                 label: Callable[[np.ndarray], np.ndarray],
+                 sigma: Callable[[np.ndarray], frozenset[str]]) -> Decision:
+    """The decision with each episode's option re-chosen by :func:`.select_by_progress`."""
+    if decision.candidates is None or decision.values is None:
+        raise ValueError("option selection 'progress' needs a method that returns its "
+                         "candidate options and their values")
+    pick = select_by_progress(phis, decision.candidates, decision.values, act_dim=act_dim,
+                              steps=steps, label=label, sigma=sigma)
+    rows = np.arange(len(pick))
+    return replace(decision, plans=decision.candidates[rows, pick].astype(np.float64),
+                   scores=decision.values[rows, pick])
 
 
 def _finish(ep: _Live, act_dim: int, episode_limit: int) -> EpisodeResult:

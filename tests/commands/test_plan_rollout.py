@@ -252,8 +252,12 @@ def test_formulas_on_stdin(tiny, tmp_path, monkeypatch, run_cli):
     assert lines[1]["task"] == "stdin:1" and lines[1]["split"] == "all"
 
 
-def test_critic_value_is_recorded_only_when_not_q1_and_refused_without_a_critic(
-        tiny, monkeypatch, run_cli):
+@pytest.mark.parametrize(("flag", "key", "default", "other"), [
+    ("--critic-value", "value", "q1", "min"),
+    ("--option-select", "select", "critic", "progress"),
+])
+def test_ranking_settings_are_recorded_only_when_not_default_and_refused_without_a_critic(
+        tiny, monkeypatch, run_cli, flag, key, default, other):
     def record(*flags):
         monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
         r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1,
@@ -261,14 +265,14 @@ def test_critic_value_is_recorded_only_when_not_q1_and_refused_without_a_critic(
         assert r.code == 0, r.err
         return json.loads(r.out.splitlines()[1])
 
-    assert "value" not in record()["settings"]  # default records are as before the flag
-    assert record("--critic-value", "q1")["settings"] == record()["settings"]
-    assert record("--critic-value", "min")["settings"]["value"] == "min"
+    assert key not in record()["settings"]  # default records are as before the flag
+    assert record(flag, default)["settings"] == record()["settings"]
+    assert record(flag, other)["settings"][key] == other
     monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
     r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--method", "diffuser",
-                "--critic-value", "min")
+                flag, other)
     assert r.code == 2 and r.err.strip().count("\n") == 0
-    assert "--critic-value" in r.err and "diffuser" in r.err
+    assert flag in r.err and "diffuser" in r.err
 
 
 def _planner_settings(run_cli, tiny, monkeypatch, *flags) -> dict:
@@ -327,3 +331,16 @@ def test_sigterm_stops_after_a_chunk_and_resume_finishes(plans, tmp_path, monkey
     assert main([*args, "--resume"]) == 0
     assert "resuming, 1 chunk(s)" in capsys.readouterr().err
     assert out.exists() and not (tmp_path / ".r.zarr.partial").exists()
+
+
+def test_rollout_chooses_options_as_its_plan_records_say(tiny, tmp_path, run_cli):
+    from doppler_cli.evaluation.metrics import group_metrics, load_results
+
+    path = tmp_path / "progress.jsonl"
+    r = run_cli(*_plan_args(tiny, "--option-select", "progress", "-o", path))
+    assert r.code == 0, r.err
+    assert all(x["settings"]["select"] == "progress" for x in _records(path))
+    r = run_cli("rollout", path, "-o", tmp_path / "progress.zarr")
+    assert r.code == 0, r.err
+    (group,) = group_metrics(load_results([str(tmp_path / "progress.zarr")]))
+    assert group.label == "doppler (select=progress)"

@@ -136,12 +136,14 @@ def test_groups_by_method_settings_and_condition(tmp_path, two_seeds):
                           settings={"m": 8, "zeta": 1.0}),
              # plan --critic-value: recorded only when not q1, so q1 is the plain method
              fake_results(tmp_path / "min.zarr", "doppler", 0, SEED0,
-                          settings={"m": 4, "zeta": 1.0, "value": "min"})]
+                          settings={"m": 4, "zeta": 1.0, "value": "min"}),
+             fake_results(tmp_path / "prog.zarr", "doppler", 0, SEED0,
+                          settings={"m": 4, "zeta": 1.0, "select": "progress"})]
     groups = group_metrics(load_results([*two_seeds, *extra]))
     labels = sorted((g.label, g.condition) for g in groups)
     assert labels == [("doppler", "nominal"), ("doppler", "perturbed"),
-                      ("doppler (m=8)", "nominal"), ("doppler (value=min)", "nominal"),
-                      ("doppler-iid", "nominal")]
+                      ("doppler (m=8)", "nominal"), ("doppler (select=progress)", "nominal"),
+                      ("doppler (value=min)", "nominal"), ("doppler-iid", "nominal")]
 
 
 def test_a_baselines_fixed_settings_are_not_a_variant(tmp_path):

@@ -41,3 +41,28 @@ class LineMethod(Method):
                 plans[b, t, 2:4] = s[:2] + unit * min(t * self.speed, dist)
                 plans[b, t, 4:6] = unit * self.speed / 0.01 if t * self.speed < dist else 0.0
         return Decision(plans=plans, scores=np.zeros(len(states)))
+
+
+class FanMethod(LineMethod):
+    """M candidates per state, a line toward each of ``targets``, with the fixed critic
+    ``values``; returns the highest-valued one as an option method does (Algorithm 1)."""
+
+    name = "fan"
+
+    def __init__(self, targets: Sequence[Sequence[float]], values: Sequence[float],
+                 speed: float = 0.03, horizon: int = 8) -> None:
+        super().__init__(targets[0], speed, horizon)
+        self.targets = [np.asarray(t, dtype=np.float64) for t in targets]
+        self.values = np.asarray(values, dtype=np.float64)
+
+    def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
+               settings: Mapping[str, Any], generator: torch.Generator) -> Decision:
+        fans = []
+        for target in self.targets:
+            self.target = target
+            fans.append(super().decide(models, states, formulas, settings, generator).plans)
+        candidates = np.stack(fans, axis=1)
+        values = np.tile(self.values, (len(states), 1))
+        best = int(np.argmax(self.values))
+        return Decision(plans=candidates[:, best], scores=values[:, best],
+                        candidates=candidates, values=values)

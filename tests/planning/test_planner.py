@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from planning_stubs import LineMethod
+from planning_stubs import FanMethod, LineMethod
 
 from doppler_cli.envs.registry import make
 from doppler_cli.ltl import parse, progress
@@ -187,3 +187,41 @@ def test_the_envs_budgets_apply_only_where_no_limit_is_given():
     assert PlannerConfig(max_options=2).resolve(K, 600, step_budget=40).max_steps == 2 * K
     assert PlannerConfig(max_steps=9).resolve(K, 600, option_budget=3, step_budget=40
                                               ).max_steps == 9
+
+
+def _select_spec(formula: str, select: str) -> EpisodeSpec:
+    return EpisodeSpec(key="t:1#0", task="t:1", formula=parse(formula), start=START, seed=0,
+                       settings={"select": select})
+
+
+@pytest.mark.parametrize("mode", ["planning", "rollout"])
+def test_progress_selection_takes_the_option_whose_labels_progress_the_formula(
+        no_models, env, mode):
+    # The critic values staying put (1.0) over heading into p0 (0.0); one option of the line
+    # reaches p0, 0.6 below the start.
+    fan = FanMethod([START[:2], P0], [1.0, 0.0], speed=0.15)
+    (by_critic,) = _run(fan, [_select_spec("F p0", "critic")], no_models, env, mode,
+                        max_steps=40)
+    (by_progress,) = _run(fan, [_select_spec("F p0", "progress")], no_models, env, mode,
+                          max_steps=40)
+    assert by_critic.end == "open" and by_critic.verdict == "violated"
+    assert by_progress.end == "true" and by_progress.verdict == "satisfied"
+    assert by_progress.scores[0] == 0.0  # the chosen candidate's own value is recorded
+
+
+def test_progress_selection_is_the_critics_where_no_option_changes_the_formula(no_models, env):
+    fan = FanMethod([START[:2], (START[0] + 0.1, START[1])], [0.0, 1.0])
+    a, b = (_run(fan, [_select_spec("F p3", s)], no_models, env, max_steps=20)[0]
+            for s in ("critic", "progress"))
+    np.testing.assert_array_equal(a.obs, b.obs)
+    assert a.scores == b.scores == [1.0] * len(a.scores)
+
+
+def test_an_unknown_option_selection_is_refused(no_models, env):
+    with pytest.raises(ValueError, match="option selection"):
+        _run(LineMethod(P0), [_select_spec("F p0", "nearest")], no_models, env)
+
+
+def test_progress_selection_needs_the_candidates(no_models, env):
+    with pytest.raises(ValueError, match="candidate options"):
+        _run(LineMethod(P0), [_select_spec("F p0", "progress")], no_models, env)

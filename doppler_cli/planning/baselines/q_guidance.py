@@ -125,7 +125,7 @@ class QGuidanceMethod(OptionMethod):
         rows = torch.arange(len(best), device=q.device)
         plans = options[rows, best].cpu().numpy().astype(np.float64)
         return Decision(plans=plans, scores=q[rows, best].cpu().numpy(),
-                        candidates=options.cpu().numpy())
+                        candidates=options.cpu().numpy(), values=q.cpu().numpy())
 
 
 register(QGuidanceMethod())

@@ -1,0 +1,69 @@
+"""Which of the M candidate options an option method executes (``plan --option-select``).
+
+``critic`` is Algorithm 1's rule: ``o* = argmax_o Q(s, φ, o)``. ``progress`` first ranks the
+candidates by what their own imagined states do to φ, then by Q within the best class:
+
+    satisfied  >  progressed  >  unchanged  >  violated
+
+where the outcome is φ progressed on the labels of the rows the planner will execute before
+it decides again (rows 1..replan_every). The labels of an option's states are exact (the
+env's labelling function), while the critic has to infer them from the flattened trajectory;
+on PushT it often ranks a candidate that enters no region above one whose path reaches the
+formula's next region (BENCHMARKS.md, Table II), so the robot wanders until the step limit.
+Under ``true`` (PushT's push phase) or when every candidate has the same outcome the rule is
+the critic's. "Progressed" means φ changed and is not yet decided: on the Until chains and
+reach-avoid tasks of the committed task sets every such change discharges an obligation; on a
+recurrence such as ``G F a`` it can also be a loop, which the critic then has to break.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from doppler_cli.ltl import TRUE, Formula, progress
+
+__all__ = ["OUTCOMES", "SELECTIONS", "outcome", "select_by_progress"]
+
+SELECTIONS = ("critic", "progress")
+OUTCOMES = ("violated", "unchanged", "progressed", "satisfied")  # worst to best
+
+
+def outcome(phi: Formula, trace: Sequence[frozenset[str]]) -> int:
+    """Index into :data:`OUTCOMES` of ``phi`` progressed along ``trace`` (true propositions
+    per step; φ has already been progressed on the start state's label)."""
+    now = phi
+    for sigma in trace:
+        if now.is_const:
+            break
+        now = progress(now, sigma)
+    if now.is_const:
+        return 3 if now == TRUE else 0
+    return 1 if now == phi else 2
+
+
+def select_by_progress(formulas: Sequence[Formula], candidates: np.ndarray, values: np.ndarray,
+                       *, act_dim: int, steps: int,
+                       label: Callable[[np.ndarray], np.ndarray],
+                       sigma: Callable[[np.ndarray], frozenset[str]]) -> np.ndarray:
+    """Index (n,) of each episode's chosen candidate: best outcome class, then highest value.
+
+    ``candidates`` (n, M, H, D) ``[action, obs]`` rows in data units with row 0 at the state;
+    ``values`` (n, M) the critic's scores; ``label`` maps obs rows (N, obs_dim) to truth rows
+    (N, P) and ``sigma`` one truth row to its true propositions.
+    """
+    n, m, h, _ = candidates.shape
+    rows = min(int(steps), h - 1)
+    obs = candidates[:, :, 1:rows + 1, act_dim:]
+    truth = np.asarray(label(obs.reshape(n * m * rows, -1))).reshape(n, m, rows, -1)
+    chosen = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        if formulas[i].is_const:
+            chosen[i] = int(np.argmax(values[i]))
+            continue
+        classes = np.array([outcome(formulas[i], [sigma(t) for t in truth[i, j]])
+                            for j in range(m)])
+        best = classes == classes.max()
+        chosen[i] = int(np.flatnonzero(best)[np.argmax(values[i][best])])
+    return chosen

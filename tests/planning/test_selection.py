@@ -1,0 +1,91 @@
+"""Option selection by the options' own labels: the outcome classes are LTL progression's
+verdicts along the rows that will be executed, and Q only breaks ties within a class."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from doppler_cli.ltl import parse
+from doppler_cli.planning.selection import OUTCOMES, outcome, select_by_progress
+
+PROPS = ("a", "b", "c")
+A, B, C, NONE = frozenset("a"), frozenset("b"), frozenset("c"), frozenset()
+
+
+@pytest.mark.parametrize(("formula", "trace", "expected"), [
+    ("F a", [NONE, A], "satisfied"),
+    ("F a", [NONE, NONE], "unchanged"),
+    ("G ~a", [NONE, A], "violated"),
+    ("~a U b", [A], "violated"),
+    ("~c U (b & (~a U c))", [NONE, B, NONE], "progressed"),
+    # decided at the first row that settles it: what follows is not looked at
+    ("F a", [A, NONE], "satisfied"),
+    ("~a U b", [B, A], "satisfied"),
+    ("F a", [], "unchanged"),
+])
+def test_outcome_is_progression_along_the_trace(formula, trace, expected):
+    assert OUTCOMES[outcome(parse(formula, list(PROPS)), trace)] == expected
+
+
+def _label(rows: np.ndarray) -> np.ndarray:
+    # obs (x,): region a is x = 1, b is x = 2, c is x = 3
+    x = np.rint(rows[:, 0]).astype(int)
+    return np.stack([x == 1, x == 2, x == 3], axis=1)
+
+
+def _sigma(row: np.ndarray) -> frozenset[str]:
+    return frozenset(p for p, v in zip(PROPS, row, strict=True) if v)
+
+
+def _candidates(*paths: list[float]) -> np.ndarray:
+    """One episode's candidates from obs paths (row 0 = the state), act_dim 1 (zeros)."""
+    obs = np.array(paths, dtype=np.float64)[..., None]
+    return np.concatenate([np.zeros_like(obs), obs], axis=-1)[None]
+
+
+def _pick(formula: str, cands: np.ndarray, values: list[float], steps: int = 3) -> int:
+    return int(select_by_progress([parse(formula, list(PROPS))], cands,
+                                  np.array([values]), act_dim=1, steps=steps,
+                                  label=_label, sigma=_sigma)[0])
+
+
+def test_a_satisfying_option_beats_a_higher_valued_one():
+    cands = _candidates([0, 0, 0, 0], [0, 0, 1, 0])
+    assert _pick("F a", cands, [5.0, -5.0]) == 1
+
+
+def test_an_unchanged_option_beats_a_violating_one_whatever_their_values():
+    cands = _candidates([0, 1, 0, 0], [0, 0, 0, 0])
+    assert _pick("~a U b", cands, [9.0, -9.0]) == 1
+
+
+def test_progress_beats_unchanged_and_satisfied_beats_progress():
+    f = "~c U (b & (~a U c))"
+    assert _pick(f, _candidates([0, 0, 0, 0], [0, 2, 0, 0]), [1.0, 0.0]) == 1
+    assert _pick(f, _candidates([0, 2, 0, 0], [0, 2, 0, 3]), [1.0, 0.0]) == 1
+
+
+def test_within_a_class_the_higher_value_wins():
+    cands = _candidates([0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0])
+    assert _pick("F a", cands, [0.1, 0.7, 9.0]) == 1
+
+
+def test_only_the_rows_executed_before_the_next_decision_count():
+    cands = _candidates([0, 0, 0, 1], [0, 0, 0, 0])
+    assert _pick("F a", cands, [0.0, 1.0], steps=3) == 0
+    assert _pick("F a", cands, [0.0, 1.0], steps=2) == 1
+
+
+def test_under_a_decided_formula_the_critic_alone_chooses():
+    cands = _candidates([0, 1, 0, 0], [0, 0, 0, 0])
+    assert _pick("true", cands, [0.0, 1.0]) == 1
+
+
+def test_episodes_are_chosen_independently():
+    cands = np.concatenate([_candidates([0, 0, 0, 0], [0, 1, 0, 0]),
+                            _candidates([0, 1, 0, 0], [0, 0, 0, 0])])
+    got = select_by_progress([parse("F a", list(PROPS)), parse("G ~a", list(PROPS))], cands,
+                             np.array([[1.0, 0.0], [1.0, 0.0]]), act_dim=1, steps=3,
+                             label=_label, sigma=_sigma)
+    assert got.tolist() == [1, 1]
