@@ -36,6 +36,12 @@ PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25"
 declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC" [paper]="$PUSHT_CRITIC")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
+# The option methods choose among their M options by the options' own imagined labels first,
+# then by Q (plan --option-select progress): Algorithm 1's argmax Q passed over options that
+# reach the formula's next region (BENCHMARKS.md, Table II). plan's own default stays Q.
+PUSHT_SELECT="--option-select progress"
+declare -gA METHOD_PLAN_FLAGS=([doppler]="$PUSHT_SELECT" [doppler-iid]="$PUSHT_SELECT"
+                               [q-guidance]="$PUSHT_SELECT")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # Extra task files planned beside train/test, e.g. the avoidance set (report split 'all'):
 #   PUSHT_EXTRA_TASKS="$TASKS_DIR/pusht-avoid.txt"

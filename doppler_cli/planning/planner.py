@@ -7,6 +7,10 @@ option) and at once after a perturbation, and stops when φ becomes ``true`` or 
 the step limit (default: the paper's 50 options x k steps). An episode still open at the limit
 is judged by ``verdict(φ, final=True)`` (pending Until obligations fail).
 
+An option method returns its M candidates with their values; the setting ``select``
+(``plan --option-select``, absent = ``critic``: the method's own argmax) may have the planner
+choose among them by the candidates' own imagined labels instead (:mod:`.selection`).
+
 An open-loop method (``Method.open_loop``: Diffuser, LTLDoG) decides once per episode: its
 plan is executed row by row to its end, where the episode stops and is judged, and it is NOT
 replaced after a perturbation (the tracking controller heads back to the plan's next state

@@ -24,7 +24,7 @@ plans="$run/plans-$method.jsonl"
 mapfile -t ltl < <(cl_eval_flags)
 subset=()
 [[ -n "${TASKS:-}" ]] && subset=(--tasks "$TASKS")
-read -ra extra <<< "$(pl_value PLAN_FLAGS)"
+read -ra extra <<< "$(pl_plan_flags "$method")"
 cl_step "plan $method seed $seed" "$DOPPLER" plan "${ltl[@]}" "${subset[@]}" --env "$ENV" \
   --models "$run" --method "$method" --starts "$RUN_STARTS" --seed "$seed" --device "$DEVICE" \
   --threads 1 "${extra[@]}" -o "$plans"

@@ -19,9 +19,12 @@
 #     PLAN_HORIZON                           horizon of RUN/plan.pt (diffuser, ltldog-s/-r)
 #     POLICY_HORIZON                         horizon of RUN/policy.pt (diffusion-policy)
 #     DIFFUSION_FLAGS CRITIC_FLAGS REGRESSOR_FLAGS PLAN_FLAGS ROLLOUT_FLAGS PERTURB_FLAGS
+#                                            extra flags of those stages (word-split)
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
-#                                            extra flags of those stages (word-split)
+#   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/PRESET or METHOD
+#                            (the former wins), after PLAN_FLAGS: e.g. --option-select, which
+#                            plan refuses for methods that do not choose among options
 #   domain_envs ENV          print the env ids that --env ENV stands for (default: ENV)
 #   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file) and EVAL_TASKS (array:
 #                            the task files planned and rolled out); may write files in DIR
@@ -110,6 +113,10 @@ pl_lookup() {
 }
 # pl_value TABLE: TABLE's value for the current env and preset.
 pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
+# pl_plan_flags METHOD: PLAN_FLAGS, then METHOD_PLAN_FLAGS of METHOD (word-split by the caller).
+pl_plan_flags() {
+  printf '%s %s' "$(pl_value PLAN_FLAGS)" "$(pl_lookup METHOD_PLAN_FLAGS "$1/$preset" "$1")"
+}
 
 pl_preset_table() {
   local t p row
@@ -384,11 +391,10 @@ pl_env_pipeline() {
   done_already "$closure" || stage "${prefix}closure" "$DOPPLER" closure "$TRAIN_TASKS" \
     --env "$cur_env" -o "$closure" $force
 
-  local ltl=() subset=() plan_extra rollout_extra perturb_extra resume=()
+  local ltl=() subset=() plan_extra=() rollout_extra perturb_extra resume=()
   for f in "${EVAL_TASKS[@]}"; do ltl+=(--ltl-file "$f"); done
   [[ -n "$tasks" ]] && subset=(--tasks "$tasks")
   [[ -n "$force" ]] || resume=(--resume)
-  read -ra plan_extra <<< "$(pl_value PLAN_FLAGS)"
   read -ra rollout_extra <<< "$(pl_value ROLLOUT_FLAGS)"
   read -ra perturb_extra <<< "$(pl_value PERTURB_FLAGS)"
   local seed run role method plans r t0
@@ -400,6 +406,7 @@ pl_env_pipeline() {
     local before=$stages_run
     for method in $methods; do
       plans="$run/plans-$method.jsonl"
+      read -ra plan_extra <<< "$(pl_plan_flags "$method")"
       done_already "$plans" || stage "${prefix}plan $method seed $seed" "$DOPPLER" plan \
         "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "$method" \
         --starts "$n_starts" --seed "$seed" --threads 1 "${plan_extra[@]}" -o "$plans" $force

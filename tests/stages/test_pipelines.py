@@ -68,6 +68,9 @@ def test_every_domain_makes_its_artifacts(smoke):
             plans = (seed / "plans-doppler.jsonl").read_text().splitlines()
             records = [json.loads(x) for x in plans[1:]]
             assert all(p["method"] == "doppler" and p["env"] == env_id for p in records)
+            # PushT's option methods choose by the options' own labels first (METHOD_PLAN_FLAGS)
+            select = {p["settings"].get("select", "critic") for p in records}
+            assert select == ({"progress"} if domain == "pusht" else {"critic"}), domain
             nominal = results_of(seed / "rollout-doppler.zarr")
             assert not (seed / "rollout-doppler-perturb.zarr").exists()  # --no-perturb
             assert nominal["attrs"]["env_id"] == env_id
