@@ -1,0 +1,159 @@
+"""What the option methods choose, decision by decision, in closed-loop rollouts.
+
+Replays plan records LO..HI-1 of a plan stream in the simulator (the rollout's planner, one
+chunk) and records every decision of an option method (doppler, doppler-iid, q-guidance): the
+M candidates' values and what each candidate's own imagined labels do to φ over the rows the
+planner executes before it decides again (``planning.selection.outcome``: violated,
+unchanged, progressed, satisfied), which candidate was executed, and what the executed rows
+did to φ over the same steps. It prints one JSON object:
+
+- ``episodes``, ``satisfied``: the replayed episodes and how many were satisfied;
+- ``decisions``: all decisions (under φ = ``true``, PushT's push phase, excluded: every
+  candidate is "satisfied" there);
+- ``could_progress``: decisions at which some candidate's imagined labels progressed or
+  satisfied φ, and ``chose`` the outcome of the executed candidate at those; the same for the
+  decisions of episodes that were not satisfied (``failed_*``);
+- ``agree``: decisions at which the executed rows changed φ the same way (outcome class) as
+  the executed candidate's imagined rows, out of ``agree_of`` (windows that ran their full
+  length).
+
+``--select`` overrides the records' ``settings.select`` (the plan's ``--option-select``) so one
+plan stream measures both rules. A chunk's float sums depend on its rows, so a subset's
+episodes can differ from the same records in a full rollout; compare rules on one subset.
+
+    .venv/bin/python bench/decisions.py runs/pusht-phts-prog/seed-0/plans-doppler.jsonl \\
+        --records 300:360 --select critic
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from doppler_cli.artifacts import read_jsonl
+from doppler_cli.envs.registry import make
+from doppler_cli.ltl import TRUE
+from doppler_cli.planning.methods import Decision, Method
+from doppler_cli.planning.planner import EpisodeSpec, run_episodes, sampling_seed
+from doppler_cli.planning.records import parse_record
+from doppler_cli.planning.rollout import setup_from_record
+from doppler_cli.planning.selection import OUTCOMES, SELECTIONS, outcome, select_by_progress
+
+
+class Recording(Method):
+    """The wrapped method's decisions, unchanged, with what each candidate would do to φ."""
+
+    def __init__(self, inner: Method, owner: dict[int, str], steps: int, act_dim: int,
+                 label: Any, sigma: Any, select: str) -> None:
+        self.inner, self.owner, self.steps, self.act_dim = inner, owner, steps, act_dim
+        self.label, self.sigma, self.select = label, sigma, select
+        self.name, self.requires = inner.name, inner.requires
+        self.open_loop, self.execution = inner.open_loop, inner.execution
+        self.log: dict[str, list[dict[str, Any]]] = {}
+
+    def horizon(self, models: Any) -> int:
+        return self.inner.horizon(models)
+
+    def decide(self, models: Any, states: np.ndarray, formulas: Any, settings: Any,
+               generators: Any) -> Decision:
+        d = self.inner.decide(models, states, formulas, settings, generators)
+        if d.candidates is None or d.values is None:
+            raise SystemExit(f"decisions.py: method {self.name} returns no candidates")
+        cands = d.candidates
+        n, m, h, _ = cands.shape
+        rows = min(self.steps, h - 1)
+        truth = np.asarray(self.label(cands[:, :, 1:rows + 1, self.act_dim:].reshape(
+            n * m * rows, -1))).reshape(n, m, rows, -1)
+        if self.select == "progress":
+            pick = select_by_progress(formulas, cands, d.values, act_dim=self.act_dim,
+                                      steps=self.steps, label=self.label, sigma=self.sigma)
+        else:
+            pick = np.array([int(np.argmin(np.abs(cands[j] - d.plans[j][None]).reshape(m, -1)
+                                           .max(axis=1))) for j in range(n)])
+        for j, gen in enumerate(generators):
+            outs = [outcome(formulas[j], [self.sigma(r) for r in truth[j, c]]) for c in range(m)]
+            self.log.setdefault(self.owner[gen.initial_seed()], []).append({
+                "phi": formulas[j], "outcomes": outs, "pick": int(pick[j]),
+                "values": [float(v) for v in d.values[j]]})
+        return d
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("plans", type=Path, help="plan stream (doppler.plan/1 JSONL)")
+    ap.add_argument("--records", default="0:64", help="LO:HI, records LO..HI-1 (one chunk)")
+    ap.add_argument("--select", choices=SELECTIONS, default=None,
+                    help="option selection (default: the records' own)")
+    ap.add_argument("--models", default=None, help="models folder (default: the records')")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    lo, hi = (int(x) for x in args.records.split(":"))
+    records = [parse_record(raw, where=str(args.plans), line=line)
+               for line, raw in read_jsonl(str(args.plans), skip_provenance=True)][lo:hi]
+    if not records:
+        raise SystemExit(f"decisions.py: no plan records {lo}:{hi} in {args.plans}")
+    env = make(records[0].env)
+    setup = setup_from_record(records[0], models_dir=args.models, device="cpu",
+                              batch=len(records), perturb=None, control_noise=0.0,
+                              episode_limit=env.max_episode_steps)
+    settings = dict(setup.settings)
+    select = args.select or str(settings.get("select", "critic"))
+    settings["select"] = select
+    specs = [EpisodeSpec(key=r.key, task=r.task, formula=r.formula, start=r.start, seed=r.seed,
+                         settings=settings) for r in records]
+    owner = {sampling_seed(s): s.key for s in specs}
+    props = env.region_spec.propositions
+
+    def sigma(row: np.ndarray) -> frozenset[str]:
+        return frozenset(p for p, v in zip(props, row, strict=True) if v)
+
+    steps = int(setup.config.replan_every)
+    method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, select)
+    results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
+                                mode="rollout", make_env=lambda: make(records[0].env),
+                                act_dim=env.act_dim))
+    out: dict[str, Any] = {"plans": str(args.plans), "records": [lo, hi], "select": select,
+                           "episodes": len(results),
+                           "satisfied": sum(r.verdict == "satisfied" for r in results)}
+    counts = Counter()
+    chose: dict[str, Counter] = {"all": Counter(), "failed": Counter()}
+    for r in results:
+        failed = r.verdict != "satisfied"
+        for t, d in zip(r.decision_steps, method.log.get(r.spec.key, []), strict=True):
+            if d["phi"] == TRUE:
+                continue
+            counts["decisions"] += 1
+            best = max(d["outcomes"])
+            if best >= 2:
+                got = OUTCOMES[d["outcomes"][d["pick"]]]
+                chose["all"][got] += 1
+                if failed:
+                    chose["failed"][got] += 1
+            window = r.labels[t + 1:t + 1 + steps]
+            if len(window) == steps:
+                counts["agree_of"] += 1
+                done = outcome(d["phi"], [sigma(x) for x in window])
+                counts["agree"] += int(done == d["outcomes"][d["pick"]])
+            if failed:
+                counts["failed_decisions"] += 1
+    out.update(decisions=counts["decisions"],
+               could_progress=sum(chose["all"].values()), chose=dict(chose["all"]),
+               failed_decisions=counts["failed_decisions"],
+               failed_could_progress=sum(chose["failed"].values()),
+               failed_chose=dict(chose["failed"]),
+               agree=counts["agree"], agree_of=counts["agree_of"])
+    json.dump(out, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
