@@ -301,12 +301,13 @@ def test_envs_without_a_task_reward_have_no_score():
     assert np.isnan(score) and step == -1
 
 
-def _fake_env_results(path, env_id, method, seed, episodes, scores=None, perturb=False):
+def _fake_env_results(path, env_id, method, seed, episodes, scores=None, perturb=False,
+                      settings=None):
     """Hand-made results of another env: rewrite the Maze2d fake's env and add scores."""
     from doppler_cli.artifacts import open_dataset
 
     tmp = path.with_name(path.name + ".base.zarr")
-    fake_results(tmp, method, seed, episodes, perturb=perturb)
+    fake_results(tmp, method, seed, episodes, perturb=perturb, settings=settings)
     with open_dataset(tmp) as ds:
         arrays = {n: np.array(ds[n]) for n in ds.arrays}
         attrs = dict(ds.attrs)
@@ -350,6 +351,22 @@ def test_table_two_rows_method_by_ltl_set_with_score(tmp_path):
     g = [x for x in body["groups"] if x["method"] == "doppler"][0]
     assert g["splits"]["train"]["mean_std"]["roll_score"]["mean"] == pytest.approx(0.4)
     assert g["paper"]["train"]["roll_score"] == [0.386, 0.022]
+
+
+def test_a_deployed_selection_rule_keeps_the_papers_figures_and_other_variants_do_not(tmp_path):
+    # stages/pusht.sh plans doppler with --option-select progress: still DOPPLER's proposals
+    # and critic, so Table II puts the paper's DOPPLER pair beside it; M = 8 is a variant.
+    eps = [("a:1#0", "train", S, "true", 10, S, "true", 9)]
+    prog = {"m": 4, "zeta": 1.0, "select": "progress"}
+    paths = [_fake_env_results(tmp_path / "p.zarr", "pusht", "doppler", 0, eps, [0.5],
+                               settings=prog),
+             _fake_env_results(tmp_path / "m8.zarr", "pusht", "doppler", 0, eps, [0.5],
+                               settings={**prog, "m": 8})]
+    report = build_report(group_metrics(load_results(paths)), paper=True)
+    (t2,) = [t for t in report.tables if "Table II layout" in t.title]
+    rows = {r[0]: r for r in t2.rows}
+    assert rows["doppler (select=progress)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
+    assert rows["doppler (m=8, select=progress)"][4:] == ["-", "-"]
 
 
 def test_table_three_rows_env_by_method_nominal_and_perturbed(tmp_path):
