@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import Group, ResultSet
+from .metrics import Group, ResultSet, paper_comparable
 
 __all__ = ["satisfaction_bars", "stage_segments", "stages_of", "trajectory_figures"]
 
@@ -187,7 +187,7 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
                    label=f"{split} {what}")
             if paper:
                 pv = [paper_numbers(g.env_id, g.method, g.condition).get(split, {}).get(metric)
-                      if g.label == g.method else None for g in groups]
+                      if paper_comparable(g.method, g.settings) else None for g in groups]
                 ys = [p[0] if p else np.nan for p in pv]
                 ax.scatter(pos, ys, marker="D", s=14, color="black", zorder=3,
                            label="paper" if k == 0 else None)

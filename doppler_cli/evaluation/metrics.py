@@ -38,7 +38,7 @@ from doppler_cli.console import log
 from doppler_cli.errors import InputError
 
 __all__ = ["METRICS", "Group", "ResultSet", "aggregate", "condition_of", "group_metrics",
-           "load_results", "method_label"]
+           "load_results", "method_label", "paper_comparable"]
 
 METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", "roll_fail",
            "roll_steps", "roll_sat_limit", "replans", "perturbations", "plan_score",
@@ -81,6 +81,19 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
     if not diff:
         return method
     return f"{method} ({', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in sorted(diff.items()))})"  # noqa: E501
+
+
+# Settings that change how the planner chooses among the method's own candidates, not what the
+# method proposes (plan --option-select): a stage may deploy them (stages/pusht.sh does), and
+# its rows still stand beside the paper's figures of the method.
+SELECTION_SETTINGS = ("select",)
+
+
+def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:
+    """Whether results of ``method`` with ``settings`` get the paper's figures beside them: the
+    method at its deployment settings, up to :data:`SELECTION_SETTINGS`."""
+    kept = {k: v for k, v in settings.items() if k not in SELECTION_SETTINGS}
+    return method_label(method, kept) == method
 
 
 @dataclass

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .metrics import Group, ResultSet, group_metrics, method_label
+from .metrics import Group, ResultSet, group_metrics, paper_comparable
 
 __all__ = ["PAPER", "Report", "build_report", "paper_numbers", "write_report"]
 
@@ -155,22 +155,9 @@ PUSHT_ENVS = ("pusht",)
 QUADRUPED_ENVS = ("quadruped-lab", "quadruped-office")
 
 
-# Settings that change how the planner chooses among the method's own candidates, not what the
-# method proposes (plan --option-select): a stage may deploy them (stages/pusht.sh does), and
-# its rows still stand beside the paper's figures of the method.
-SELECTION_SETTINGS = ("select",)
-
-
-def _comparable(g: Group) -> bool:
-    """Whether a group's row gets the paper's figures: the method at its deployment settings,
-    up to :data:`SELECTION_SETTINGS`."""
-    kept = {k: v for k, v in g.settings.items() if k not in SELECTION_SETTINGS}
-    return method_label(g.method, kept) == g.method
-
-
 def _paper_for(g: Group, condition: str | None = None) -> dict[str, dict[str, Stat]]:
-    """The paper's figures of a group's row (see :func:`_comparable`)."""
-    if not _comparable(g):
+    """The paper's figures of a group's row (see :func:`.metrics.paper_comparable`)."""
+    if not paper_comparable(g.method, g.settings):
         return {}
     return paper_numbers(g.env_id, g.method, condition or g.condition)
 
