@@ -44,7 +44,13 @@ from doppler_cli.planning.methods import Decision, Method
 from doppler_cli.planning.planner import EpisodeSpec, run_episodes, sampling_seed
 from doppler_cli.planning.records import parse_record
 from doppler_cli.planning.rollout import setup_from_record
-from doppler_cli.planning.selection import OUTCOMES, SELECTIONS, outcome, select_by_progress
+from doppler_cli.planning.selection import (
+    OUTCOMES,
+    SELECTIONS,
+    candidate_outcomes,
+    outcome,
+    rank_by_outcome,
+)
 
 
 class Recording(Method):
@@ -66,22 +72,15 @@ class Recording(Method):
         d = self.inner.decide(models, states, formulas, settings, generators)
         if d.candidates is None or d.values is None:
             raise SystemExit(f"decisions.py: method {self.name} returns no candidates")
-        cands = d.candidates
-        n, m, h, _ = cands.shape
-        rows = min(self.steps, h - 1)
-        truth = np.asarray(self.label(cands[:, :, 1:rows + 1, self.act_dim:].reshape(
-            n * m * rows, -1))).reshape(n, m, rows, -1)
-        if self.select == "progress":
-            pick = select_by_progress(formulas, cands, d.values, act_dim=self.act_dim,
-                                      steps=self.steps, label=self.label, sigma=self.sigma)
-        else:
-            pick = np.array([int(np.argmin(np.abs(cands[j] - d.plans[j][None]).reshape(m, -1)
-                                           .max(axis=1))) for j in range(n)])
+        outs = candidate_outcomes(formulas, d.candidates, act_dim=self.act_dim,
+                                  steps=self.steps, label=self.label, sigma=self.sigma)
+        # the planner's own choice: argmax Q (the method's pick) or the progress ranking
+        pick = (rank_by_outcome(formulas, outs, d.values) if self.select == "progress"
+                else np.argmax(d.values, axis=1))
         for j, gen in enumerate(generators):
-            outs = [outcome(formulas[j], [self.sigma(r) for r in truth[j, c]]) for c in range(m)]
             self.log.setdefault(self.owner[gen.initial_seed()], []).append({
-                "phi": formulas[j], "outcomes": outs, "pick": int(pick[j]),
-                "values": [float(v) for v in d.values[j]]})
+                "phi": formulas[j], "outcomes": [int(o) for o in outs[j]],
+                "pick": int(pick[j]), "values": [float(v) for v in d.values[j]]})
         return d
 
 

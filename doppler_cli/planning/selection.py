@@ -24,7 +24,8 @@ import numpy as np
 
 from doppler_cli.ltl import TRUE, Formula, progress
 
-__all__ = ["OUTCOMES", "SELECTIONS", "outcome", "select_by_progress"]
+__all__ = ["OUTCOMES", "SELECTIONS", "candidate_outcomes", "outcome", "rank_by_outcome",
+           "select_by_progress"]
 
 SELECTIONS = ("critic", "progress")
 OUTCOMES = ("violated", "unchanged", "progressed", "satisfied")  # worst to best
@@ -43,27 +44,43 @@ def outcome(phi: Formula, trace: Sequence[frozenset[str]]) -> int:
     return 1 if now == phi else 2
 
 
-def select_by_progress(formulas: Sequence[Formula], candidates: np.ndarray, values: np.ndarray,
-                       *, act_dim: int, steps: int,
-                       label: Callable[[np.ndarray], np.ndarray],
+def candidate_outcomes(formulas: Sequence[Formula], candidates: np.ndarray, *, act_dim: int,
+                       steps: int, label: Callable[[np.ndarray], np.ndarray],
                        sigma: Callable[[np.ndarray], frozenset[str]]) -> np.ndarray:
-    """Index (n,) of each episode's chosen candidate: best outcome class, then highest value.
+    """Outcome index (n, M) into :data:`OUTCOMES` of each candidate's imagined rows 1..steps.
 
     ``candidates`` (n, M, H, D) ``[action, obs]`` rows in data units with row 0 at the state;
-    ``values`` (n, M) the critic's scores; ``label`` maps obs rows (N, obs_dim) to truth rows
-    (N, P) and ``sigma`` one truth row to its true propositions.
+    ``label`` maps obs rows (N, obs_dim) to truth rows (N, P) and ``sigma`` one truth row to
+    its true propositions.
     """
     n, m, h, _ = candidates.shape
     rows = min(int(steps), h - 1)
     obs = candidates[:, :, 1:rows + 1, act_dim:]
     truth = np.asarray(label(obs.reshape(n * m * rows, -1))).reshape(n, m, rows, -1)
-    chosen = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        if formulas[i].is_const:
+    return np.array([[outcome(formulas[i], [sigma(t) for t in truth[i, j]]) for j in range(m)]
+                     for i in range(n)], dtype=np.int64).reshape(n, m)
+
+
+def rank_by_outcome(formulas: Sequence[Formula], outcomes: np.ndarray,
+                    values: np.ndarray) -> np.ndarray:
+    """Index (n,) of each episode's chosen candidate: best outcome class, then highest value
+    (under a decided φ, such as PushT's ``true``, the value alone)."""
+    chosen = np.empty(len(formulas), dtype=np.int64)
+    for i, phi in enumerate(formulas):
+        if phi.is_const:
             chosen[i] = int(np.argmax(values[i]))
             continue
-        classes = np.array([outcome(formulas[i], [sigma(t) for t in truth[i, j]])
-                            for j in range(m)])
-        best = classes == classes.max()
+        best = outcomes[i] == outcomes[i].max()
         chosen[i] = int(np.flatnonzero(best)[np.argmax(values[i][best])])
     return chosen
+
+
+def select_by_progress(formulas: Sequence[Formula], candidates: np.ndarray, values: np.ndarray,
+                       *, act_dim: int, steps: int,
+                       label: Callable[[np.ndarray], np.ndarray],
+                       sigma: Callable[[np.ndarray], frozenset[str]]) -> np.ndarray:
+    """Index (n,) of each episode's chosen candidate (:func:`rank_by_outcome` of
+    :func:`candidate_outcomes`); ``values`` (n, M) are the critic's scores."""
+    outcomes = candidate_outcomes(formulas, candidates, act_dim=act_dim, steps=steps,
+                                  label=label, sigma=sigma)
+    return rank_by_outcome(formulas, outcomes, values)
