@@ -15,7 +15,15 @@ did to φ over the same steps. It prints one JSON object:
   decisions of episodes that were not satisfied (``failed_*``);
 - ``agree``: decisions at which the executed rows changed φ the same way (outcome class) as
   the executed candidate's imagined rows, out of ``agree_of`` (windows that ran their full
-  length).
+  length);
+- on an env with a task reward R (PushT), ``score`` (mean over episodes of max R) and
+  ``push``: the decisions under φ = ``true`` whose window ran its full length, with the mean
+  R gain over the window that the executed candidate imagined (``imagined_gain``) and the one
+  its executed rows reached (``real_gain``), and their correlation over those decisions.
+
+``--push-rule imagined`` executes, under φ = ``true``, the candidate whose imagined rows end
+with the highest R (Q where all are equal) instead of the planner's own choice, to measure
+whether the model's imagined block poses can steer the push.
 
 ``--select`` overrides the records' ``settings.select`` (the plan's ``--option-select``) so one
 plan stream measures both rules. A chunk's float sums depend on its rows, so a subset's
@@ -31,6 +39,7 @@ import argparse
 import json
 import sys
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +48,7 @@ import torch
 
 from doppler_cli.artifacts import read_jsonl
 from doppler_cli.envs.registry import make
+from doppler_cli.learn.transitions import env_task_reward
 from doppler_cli.ltl import TRUE
 from doppler_cli.planning.methods import Decision, Method
 from doppler_cli.planning.planner import EpisodeSpec, run_episodes, sampling_seed
@@ -57,9 +67,11 @@ class Recording(Method):
     """The wrapped method's decisions, unchanged, with what each candidate would do to φ."""
 
     def __init__(self, inner: Method, owner: dict[int, str], steps: int, act_dim: int,
-                 label: Any, sigma: Any, select: str) -> None:
+                 label: Any, sigma: Any, select: str, reward: Any = None,
+                 push_rule: str = "planner") -> None:
         self.inner, self.owner, self.steps, self.act_dim = inner, owner, steps, act_dim
         self.label, self.sigma, self.select = label, sigma, select
+        self.reward, self.push_rule = reward, push_rule
         self.name, self.requires = inner.name, inner.requires
         self.open_loop, self.execution = inner.open_loop, inner.execution
         self.log: dict[str, list[dict[str, Any]]] = {}
@@ -77,11 +89,25 @@ class Recording(Method):
         # the planner's own choice: argmax Q (the method's pick) or the progress ranking
         pick = (rank_by_outcome(formulas, outs, d.values) if self.select == "progress"
                 else np.argmax(d.values, axis=1))
+        imagined = None
+        if self.reward is not None:
+            n, m, h, _ = d.candidates.shape
+            end = d.candidates[:, :, min(self.steps, h - 1), self.act_dim:]
+            imagined = np.asarray(self.reward(end.reshape(n * m, -1))).reshape(n, m)
+            if self.push_rule == "imagined":
+                for j, phi in enumerate(formulas):
+                    if phi == TRUE and imagined[j].max() > imagined[j].min():
+                        pick[j] = int(np.argmax(imagined[j]))
         for j, gen in enumerate(generators):
             self.log.setdefault(self.owner[gen.initial_seed()], []).append({
                 "phi": formulas[j], "outcomes": [int(o) for o in outs[j]],
-                "pick": int(pick[j]), "values": [float(v) for v in d.values[j]]})
-        return d
+                "pick": int(pick[j]), "values": [float(v) for v in d.values[j]],
+                "imagined": None if imagined is None else float(imagined[j, pick[j]])})
+        if self.push_rule == "planner":
+            return d
+        rows = np.arange(len(pick))  # the planner itself then keeps the method's choice
+        return replace(d, plans=d.candidates[rows, pick].astype(np.float64),
+                       scores=d.values[rows, pick])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--records", default="0:64", help="LO:HI, records LO..HI-1 (one chunk)")
     ap.add_argument("--select", choices=SELECTIONS, default=None,
                     help="option selection (default: the records' own)")
+    ap.add_argument("--push-rule", choices=("planner", "imagined"), default="planner",
+                    help="under φ = true: the planner's choice, or the candidate whose "
+                         "imagined rows end with the highest task reward")
     ap.add_argument("--models", default=None, help="models folder (default: the records')")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args(argv)
@@ -105,7 +134,9 @@ def main(argv: list[str] | None = None) -> int:
                               episode_limit=env.max_episode_steps)
     settings = dict(setup.settings)
     select = args.select or str(settings.get("select", "critic"))
-    settings["select"] = select
+    # with --push-rule imagined the wrapper makes the whole choice (the progress ranking
+    # included), so the planner must not re-rank
+    settings["select"] = select if args.push_rule == "planner" else "critic"
     specs = [EpisodeSpec(key=r.key, task=r.task, formula=r.formula, start=r.start, seed=r.seed,
                          settings=settings) for r in records]
     owner = {sampling_seed(s): s.key for s in specs}
@@ -115,19 +146,28 @@ def main(argv: list[str] | None = None) -> int:
         return frozenset(p for p, v in zip(props, row, strict=True) if v)
 
     steps = int(setup.config.replan_every)
-    method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, select)
+    reward = env_task_reward(records[0].env)
+    method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, select,
+                       reward, args.push_rule)
     results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
                                 mode="rollout", make_env=lambda: make(records[0].env),
                                 act_dim=env.act_dim))
     out: dict[str, Any] = {"plans": str(args.plans), "records": [lo, hi], "select": select,
+                           "push_rule": args.push_rule,
                            "episodes": len(results),
                            "satisfied": sum(r.verdict == "satisfied" for r in results)}
+    if reward is not None:
+        out["score"] = float(np.mean([np.max(reward(r.obs)) for r in results]))
     counts = Counter()
+    gains: list[tuple[float, float]] = []
     chose: dict[str, Counter] = {"all": Counter(), "failed": Counter()}
     for r in results:
         failed = r.verdict != "satisfied"
         for t, d in zip(r.decision_steps, method.log.get(r.spec.key, []), strict=True):
             if d["phi"] == TRUE:
+                if reward is not None and t + steps < len(r.obs):
+                    now, then = reward(r.obs[[t, t + steps]])
+                    gains.append((d["imagined"] - now, then - now))
                 continue
             counts["decisions"] += 1
             best = max(d["outcomes"])
@@ -149,6 +189,11 @@ def main(argv: list[str] | None = None) -> int:
                failed_could_progress=sum(chose["failed"].values()),
                failed_chose=dict(chose["failed"]),
                agree=counts["agree"], agree_of=counts["agree_of"])
+    if gains:
+        g = np.asarray(gains)
+        out["push"] = {"decisions": len(g), "imagined_gain": float(g[:, 0].mean()),
+                       "real_gain": float(g[:, 1].mean()),
+                       "correlation": float(np.corrcoef(g.T)[0, 1])}
     json.dump(out, sys.stdout)
     sys.stdout.write("\n")
     return 0
