@@ -22,9 +22,10 @@
 #                                            extra flags of those stages (word-split)
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
-#   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/PRESET or METHOD
-#                            (the former wins), after PLAN_FLAGS: e.g. --option-select, which
-#                            plan refuses for methods that do not choose among options
+#   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/ENV/PRESET,
+#                            METHOD/ENV, METHOD/PRESET or METHOD (the first set wins), after
+#                            PLAN_FLAGS: e.g. --option-select, which plan refuses for methods
+#                            that do not choose among options
 #   domain_envs ENV          print the env ids that --env ENV stands for (default: ENV)
 #   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file) and EVAL_TASKS (array:
 #                            the task files planned and rolled out); may write files in DIR
@@ -113,9 +114,11 @@ pl_lookup() {
 }
 # pl_value TABLE: TABLE's value for the current env and preset.
 pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
-# pl_plan_flags METHOD: PLAN_FLAGS, then METHOD_PLAN_FLAGS of METHOD (word-split by the caller).
+# pl_plan_flags METHOD: PLAN_FLAGS, then METHOD_PLAN_FLAGS of METHOD in the current env and
+# preset (keys METHOD/ENV/PRESET, METHOD/ENV, METHOD/PRESET, METHOD; word-split by the caller).
 pl_plan_flags() {
-  printf '%s %s' "$(pl_value PLAN_FLAGS)" "$(pl_lookup METHOD_PLAN_FLAGS "$1/$preset" "$1")"
+  printf '%s %s' "$(pl_value PLAN_FLAGS)" "$(pl_lookup METHOD_PLAN_FLAGS "$1/$cur_env/$preset" \
+    "$1/$cur_env" "$1/$preset" "$1")"
 }
 
 pl_preset_table() {

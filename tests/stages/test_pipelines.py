@@ -68,9 +68,11 @@ def test_every_domain_makes_its_artifacts(smoke):
             plans = (seed / "plans-doppler.jsonl").read_text().splitlines()
             records = [json.loads(x) for x in plans[1:]]
             assert all(p["method"] == "doppler" and p["env"] == env_id for p in records)
-            # PushT's option methods choose by the options' own labels first (METHOD_PLAN_FLAGS)
+            # PushT's and the office's option methods choose by the options' own labels first
+            # (METHOD_PLAN_FLAGS); Maze2d and the lab keep argmax Q
             select = {p["settings"].get("select", "critic") for p in records}
-            assert select == ({"progress"} if domain == "pusht" else {"critic"}), domain
+            by_progress = env_id in ("pusht", "quadruped-office")
+            assert select == ({"progress"} if by_progress else {"critic"}), env_id
             nominal = results_of(seed / "rollout-doppler.zarr")
             assert not (seed / "rollout-doppler-perturb.zarr").exists()  # --no-perturb
             assert nominal["attrs"]["env_id"] == env_id
