@@ -39,7 +39,6 @@ import argparse
 import json
 import sys
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -103,11 +102,8 @@ class Recording(Method):
                 "phi": formulas[j], "outcomes": [int(o) for o in outs[j]],
                 "pick": int(pick[j]), "values": [float(v) for v in d.values[j]],
                 "imagined": None if imagined is None else float(imagined[j, pick[j]])})
-        if self.push_rule == "planner":
-            return d
-        rows = np.arange(len(pick))  # the planner itself then keeps the method's choice
-        return replace(d, plans=d.candidates[rows, pick].astype(np.float64),
-                       scores=d.values[rows, pick])
+        # with --push-rule imagined the planner keeps this choice (its select is critic)
+        return d if self.push_rule == "planner" else d.choosing(pick)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,18 +152,18 @@ def main(argv: list[str] | None = None) -> int:
                            "push_rule": args.push_rule,
                            "episodes": len(results),
                            "satisfied": sum(r.verdict == "satisfied" for r in results)}
+    rewards = [None if reward is None else np.asarray(reward(r.obs)) for r in results]
     if reward is not None:
-        out["score"] = float(np.mean([np.max(reward(r.obs)) for r in results]))
+        out["score"] = float(np.mean([np.max(rw) for rw in rewards]))
     counts = Counter()
     gains: list[tuple[float, float]] = []
     chose: dict[str, Counter] = {"all": Counter(), "failed": Counter()}
-    for r in results:
+    for r, rw in zip(results, rewards, strict=True):
         failed = r.verdict != "satisfied"
         for t, d in zip(r.decision_steps, method.log.get(r.spec.key, []), strict=True):
             if d["phi"] == TRUE:
-                if reward is not None and t + steps < len(r.obs):
-                    now, then = reward(r.obs[[t, t + steps]])
-                    gains.append((d["imagined"] - now, then - now))
+                if rw is not None and t + steps < len(rw):
+                    gains.append((d["imagined"] - rw[t], rw[t + steps] - rw[t]))
                 continue
             counts["decisions"] += 1
             best = max(d["outcomes"])

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -198,6 +198,14 @@ class Decision:
     scores: np.ndarray
     candidates: np.ndarray | None = None
     values: np.ndarray | None = None
+
+    def choosing(self, pick: np.ndarray) -> Decision:
+        """This decision with episode i executing candidate ``pick[i]`` (and its value)."""
+        if self.candidates is None or self.values is None:
+            raise ValueError("this decision has no candidates to choose among")
+        rows = np.arange(len(pick))
+        return replace(self, plans=self.candidates[rows, pick].astype(np.float64),
+                       scores=self.values[rows, pick])
 
 
 class Method(ABC):

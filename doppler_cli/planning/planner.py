@@ -388,9 +388,7 @@ def _by_progress(decision: Decision, phis: list[Formula], act_dim: int, steps: i
                          "candidate options and their values")
     pick = select_by_progress(phis, decision.candidates, decision.values, act_dim=act_dim,
                               steps=steps, label=label, sigma=sigma)
-    rows = np.arange(len(pick))
-    return replace(decision, plans=decision.candidates[rows, pick].astype(np.float64),
-                   scores=decision.values[rows, pick])
+    return decision.choosing(pick)
 
 
 def _finish(ep: _Live, act_dim: int, episode_limit: int) -> EpisodeResult:

@@ -11,9 +11,11 @@ env's labelling function), while the critic has to infer them from the flattened
 on PushT it often ranks a candidate that enters no region above one whose path reaches the
 formula's next region (BENCHMARKS.md, Table II), so the robot wanders until the step limit.
 Under ``true`` (PushT's push phase) or when every candidate has the same outcome the rule is
-the critic's. "Progressed" means φ changed and is not yet decided: on the Until chains and
-reach-avoid tasks of the committed task sets every such change discharges an obligation; on a
-recurrence such as ``G F a`` it can also be a loop, which the critic then has to break.
+the critic's. "Progressed" means φ changed and is not yet decided, which is not always
+progress: on a nested Until such as ``~door U (corridor & (~table U seat))`` entering the
+corridor gives ``φ | (~table U seat)``, and touching the table from there takes it back to φ,
+a change the rule ranks "progressed" too (the office rollouts that ran out of options loop
+corridor → table → corridor); on a recurrence such as ``G F a`` a change can also be a loop.
 """
 
 from __future__ import annotations
