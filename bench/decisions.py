@@ -48,7 +48,7 @@ import torch
 from doppler_cli.artifacts import read_jsonl
 from doppler_cli.envs.registry import make
 from doppler_cli.learn.transitions import env_task_reward
-from doppler_cli.ltl import TRUE
+from doppler_cli.ltl import TRUE, assignments_for
 from doppler_cli.planning.methods import Decision, Method
 from doppler_cli.planning.planner import EpisodeSpec, run_episodes, sampling_seed
 from doppler_cli.planning.records import parse_record
@@ -66,10 +66,10 @@ class Recording(Method):
     """The wrapped method's decisions, unchanged, with what each candidate would do to φ."""
 
     def __init__(self, inner: Method, owner: dict[int, str], steps: int, act_dim: int,
-                 label: Any, sigma: Any, select: str, reward: Any = None,
+                 label: Any, sigma: Any, alphabet: Any, select: str, reward: Any = None,
                  push_rule: str = "planner") -> None:
         self.inner, self.owner, self.steps, self.act_dim = inner, owner, steps, act_dim
-        self.label, self.sigma, self.select = label, sigma, select
+        self.label, self.sigma, self.alphabet, self.select = label, sigma, alphabet, select
         self.reward, self.push_rule = reward, push_rule
         self.name, self.requires = inner.name, inner.requires
         self.open_loop, self.execution = inner.open_loop, inner.execution
@@ -84,7 +84,8 @@ class Recording(Method):
         if d.candidates is None or d.values is None:
             raise SystemExit(f"decisions.py: method {self.name} returns no candidates")
         outs = candidate_outcomes(formulas, d.candidates, act_dim=self.act_dim,
-                                  steps=self.steps, label=self.label, sigma=self.sigma)
+                                  steps=self.steps, label=self.label, sigma=self.sigma,
+                                  alphabet=self.alphabet)
         # the planner's own choice: argmax Q (the method's pick) or the progress ranking
         pick = (rank_by_outcome(formulas, outs, d.values) if self.select == "progress"
                 else np.argmax(d.values, axis=1))
@@ -137,14 +138,15 @@ def main(argv: list[str] | None = None) -> int:
                          settings=settings) for r in records]
     owner = {sampling_seed(s): s.key for s in specs}
     props = env.region_spec.propositions
+    alphabet = assignments_for(props)  # regions are disjoint (envs/regions.py)
 
     def sigma(row: np.ndarray) -> frozenset[str]:
         return frozenset(p for p, v in zip(props, row, strict=True) if v)
 
     steps = int(setup.config.replan_every)
     reward = env_task_reward(records[0].env)
-    method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, select,
-                       reward, args.push_rule)
+    method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, alphabet,
+                       select, reward, args.push_rule)
     results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
                                 mode="rollout", make_env=lambda: make(records[0].env),
                                 act_dim=env.act_dim))
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             counts["decisions"] += 1
             best = max(d["outcomes"])
-            if best >= 2:
+            if best >= OUTCOMES.index("progressed"):
                 got = OUTCOMES[d["outcomes"][d["pick"]]]
                 chose["all"][got] += 1
                 if failed:
@@ -175,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             window = r.labels[t + 1:t + 1 + steps]
             if len(window) == steps:
                 counts["agree_of"] += 1
-                done = outcome(d["phi"], [sigma(x) for x in window])
+                done = outcome(d["phi"], [sigma(x) for x in window], alphabet)
                 counts["agree"] += int(done == d["outcomes"][d["pick"]])
             if failed:
                 counts["failed_decisions"] += 1

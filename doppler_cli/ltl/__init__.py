@@ -7,6 +7,7 @@
 * :mod:`.samplers` -- LTL2Action's templates (``until``, ``eventually``, ``avoid``),
   enumeration, splits, and the paper's Maze2d task set.
 * :mod:`.closure` -- the progression closure with its vectorized transition table.
+* :mod:`.satisfaction_distance` -- how many labelled steps a formula is from being satisfied.
 * :mod:`.graph` -- formula -> typed graph arrays for the R-GCN.
 * :mod:`.taskfile` -- reading and writing task files.
 """
@@ -42,6 +43,7 @@ from .samplers import (
     sample,
     split,
 )
+from .satisfaction_distance import distance
 from .syntax import (
     FALSE,
     TRUE,
@@ -96,6 +98,7 @@ __all__ = [
     "build_closure",
     "clear_progress_cache",
     "cnf",
+    "distance",
     "end_value",
     "enumerate_all",
     "format_tasks",

@@ -51,7 +51,7 @@ import numpy as np
 import torch
 
 from doppler_cli.envs.base import Env
-from doppler_cli.ltl import Formula, progress, verdict
+from doppler_cli.ltl import Formula, assignments_for, progress, verdict
 
 from .methods import Decision, Method, Models
 from .perturb import PerturbConfig, PerturbEvent, perturb, perturb_rng, schedule
@@ -262,6 +262,7 @@ def run_chunk(
     label_env = envs[0]
     spec_of_regions = label_env.region_spec
     props = spec_of_regions.propositions
+    alphabet = assignments_for(props)  # regions are disjoint (envs/regions.py)
     sigma_cache: dict[bytes, frozenset[str]] = {}
 
     def sigma(row: np.ndarray) -> frozenset[str]:
@@ -314,7 +315,7 @@ def run_chunk(
                                      [live[i].gen for i in need])
             if select == "progress":
                 decision = _by_progress(decision, phis, act_dim, config.replan_every,
-                                        label_env.label, sigma)
+                                        label_env.label, sigma, alphabet)
             for j, i in enumerate(need):
                 ep = live[i]
                 ep.plan = decision.plans[j]
@@ -381,13 +382,14 @@ def run_chunk(
 
 def _by_progress(decision: Decision, phis: list[Formula], act_dim: int, steps: int,
                  label: Callable[[np.ndarray], np.ndarray],
-                 sigma: Callable[[np.ndarray], frozenset[str]]) -> Decision:
+                 sigma: Callable[[np.ndarray], frozenset[str]],
+                 alphabet: Sequence[frozenset[str]]) -> Decision:
     """The decision with each episode's option re-chosen by :func:`.select_by_progress`."""
     if decision.candidates is None or decision.values is None:
         raise ValueError("option selection 'progress' needs a method that returns its "
                          "candidate options and their values")
     pick = select_by_progress(phis, decision.candidates, decision.values, act_dim=act_dim,
-                              steps=steps, label=label, sigma=sigma)
+                              steps=steps, label=label, sigma=sigma, alphabet=alphabet)
     return decision.choosing(pick)
 
 

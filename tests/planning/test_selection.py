@@ -1,16 +1,18 @@
 """Option selection by the options' own labels: the outcome classes are LTL progression's
-verdicts along the rows that will be executed, and Q only breaks ties within a class."""
+verdicts along the rows that will be executed, progress is a shorter way to satisfaction
+(fewer labelled steps), and Q only breaks ties within a class."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from doppler_cli.ltl import parse
+from doppler_cli.ltl import assignments_for, parse, progress
 from doppler_cli.planning.selection import OUTCOMES, outcome, select_by_progress
 
 PROPS = ("a", "b", "c")
 A, B, C, NONE = frozenset("a"), frozenset("b"), frozenset("c"), frozenset()
+ALPHABET = assignments_for(PROPS)
 
 
 @pytest.mark.parametrize(("formula", "trace", "expected"), [
@@ -19,13 +21,32 @@ A, B, C, NONE = frozenset("a"), frozenset("b"), frozenset("c"), frozenset()
     ("G ~a", [NONE, A], "violated"),
     ("~a U b", [A], "violated"),
     ("~c U (b & (~a U c))", [NONE, B, NONE], "progressed"),
+    ("F a & F b", [A], "progressed"),
+    ("G ~a", [NONE, B, C], "unchanged"),
+    # a sideways change: one step from satisfied before (c) and after (b or c)
+    ("(F a & F b) | F c", [A], "unchanged"),
     # decided at the first row that settles it: what follows is not looked at
     ("F a", [A, NONE], "satisfied"),
     ("~a U b", [B, A], "satisfied"),
     ("F a", [], "unchanged"),
 ])
 def test_outcome_is_progression_along_the_trace(formula, trace, expected):
-    assert OUTCOMES[outcome(parse(formula, list(PROPS)), trace)] == expected
+    assert OUTCOMES[outcome(parse(formula, list(PROPS)), trace, ALPHABET)] == expected
+
+
+OFFICE = ("door", "corridor", "table", "seat")
+
+
+def test_undoing_a_nested_until_is_a_regression_not_progress():
+    alphabet = assignments_for(OFFICE)
+    phi = parse("~door U (corridor & (~table U seat))", list(OFFICE))
+    inside = progress(phi, {"corridor"})
+    assert progress(inside, {"table"}) == phi  # the table undoes the corridor
+    assert OUTCOMES[outcome(phi, [frozenset({"corridor"})], alphabet)] == "progressed"
+    assert OUTCOMES[outcome(inside, [NONE, frozenset({"table"})], alphabet)] == "regressed"
+    assert OUTCOMES[outcome(inside, [frozenset({"seat"})], alphabet)] == "satisfied"
+    # the corridor discharged the outer Until: the door is allowed from here on
+    assert OUTCOMES[outcome(inside, [frozenset({"door"})], alphabet)] == "unchanged"
 
 
 def _label(rows: np.ndarray) -> np.ndarray:
@@ -47,7 +68,7 @@ def _candidates(*paths: list[float]) -> np.ndarray:
 def _pick(formula: str, cands: np.ndarray, values: list[float], steps: int = 3) -> int:
     return int(select_by_progress([parse(formula, list(PROPS))], cands,
                                   np.array([values]), act_dim=1, steps=steps,
-                                  label=_label, sigma=_sigma)[0])
+                                  label=_label, sigma=_sigma, alphabet=ALPHABET)[0])
 
 
 def test_a_satisfying_option_beats_a_higher_valued_one():
@@ -87,5 +108,22 @@ def test_episodes_are_chosen_independently():
                             _candidates([0, 1, 0, 0], [0, 0, 0, 0])])
     got = select_by_progress([parse("F a", list(PROPS)), parse("G ~a", list(PROPS))], cands,
                              np.array([[1.0, 0.0], [1.0, 0.0]]), act_dim=1, steps=3,
-                             label=_label, sigma=_sigma)
+                             label=_label, sigma=_sigma, alphabet=ALPHABET)
     assert got.tolist() == [1, 1]
+
+
+def test_an_unchanged_option_beats_one_that_undoes_progress():
+    # in the office's corridor: waiting beats touching the table, whatever the critic says
+    def label(rows: np.ndarray) -> np.ndarray:
+        x = np.rint(rows[:, 0]).astype(int)
+        return np.stack([x == i for i in range(1, 5)], axis=1)
+
+    def sigma(row: np.ndarray) -> frozenset[str]:
+        return frozenset(p for p, v in zip(OFFICE, row, strict=True) if v)
+
+    inside = progress(parse("~door U (corridor & (~table U seat))", list(OFFICE)),
+                      {"corridor"})
+    cands = _candidates([2, 2, 2, 2], [2, 0, 3, 0])
+    got = select_by_progress([inside], cands, np.array([[0.0, 5.0]]), act_dim=1, steps=3,
+                             label=label, sigma=sigma, alphabet=assignments_for(OFFICE))
+    assert got.tolist() == [0]
