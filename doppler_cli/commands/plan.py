@@ -100,7 +100,8 @@ def _stem(path: str) -> str:
               help="How the executed option is chosen among the M (doppler, doppler-iid, "
                    "q-guidance): critic (Algorithm 1's argmax Q) or progress (first by what "
                    "the option's own imagined labels do to the formula -- satisfied, "
-                   "progressed, unchanged, violated -- then by Q). Recorded in the plan "
+                   "progressed (fewer labelled steps left to satisfy it), unchanged, "
+                   "regressed (more), violated -- then by Q). Recorded in the plan "
                    "records, so rollout uses it too.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")

@@ -45,7 +45,7 @@ from doppler_cli.envs.quadruped_gait import (
     joint_angles,
     phase_rate_scalar,
 )
-from doppler_cli.envs.quadruped_grid import OccupancyGrid, box_distance
+from doppler_cli.envs.quadruped_grid import OccupancyGrid, box_distance, rectangle_overlaps
 from doppler_cli.envs.quadruped_scene import (
     CLEARANCE,
     FOOTPRINT_HALF,
@@ -264,8 +264,18 @@ class QuadrupedEnv(Env):
         self.data.qvel[3:] = 0.0
 
     def teleport(self, position: np.ndarray) -> np.ndarray:
-        """Put the robot at (x, y) keeping its yaw, or at (x, y, yaw); at rest, legs neutral."""
+        """Put the robot at (x, y) keeping its yaw, or at (x, y, yaw); at rest, legs neutral.
+        Refuses (``ValueError``) a pose the robot cannot stand on: outside the room, or with its
+        collision box (at that yaw) overlapping a wall or furniture. Without this a
+        perturbation's ring round the office door put the robot past the north wall."""
         p = np.asarray(position, dtype=np.float64).ravel()
+        if p.shape[0] < 2 or not np.all(np.isfinite(p)):
+            raise ValueError(f"position {p.tolist()} is not a finite (x, y[, yaw])")
+        yaw = float(p[2]) if p.shape[0] >= 3 else float(self.data.qpos[2])
+        x0, x1, y0, y1 = self.room.bounds
+        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1) or rectangle_overlaps(
+                p[:2], FOOTPRINT_HALF, yaw, self._boxes):
+            raise ValueError(f"position {p.tolist()} is not free in {self.env_id}")
         d = self.data
         d.qpos[0], d.qpos[1] = p[0], p[1]
         if p.shape[0] >= 3:

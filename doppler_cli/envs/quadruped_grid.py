@@ -29,6 +29,24 @@ def box_distance(xy: np.ndarray, boxes: Sequence[tuple[float, float, float, floa
     return np.min(np.hypot(dx, dy), axis=1)
 
 
+def rectangle_overlaps(center: Sequence[float], half: Sequence[float], yaw: float,
+                       boxes: Sequence[tuple[float, float, float, float]]) -> bool:
+    """Whether the rectangle (centre, half sizes) turned by ``yaw`` overlaps any axis-aligned
+    box (cx, cy, hx, hy) with positive area (separating axes: world x, y and the rectangle's
+    own two; touching is not overlapping)."""
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    hx, hy = float(half[0]), float(half[1])
+    for bx, by, bhx, bhy in boxes:
+        d = np.array([bx - center[0], by - center[1]])
+        if (abs(d[0]) < hx * c + hy * s + bhx and abs(d[1]) < hx * s + hy * c + bhy
+                and abs(d @ u) < hx + bhx * c + bhy * s
+                and abs(d @ v) < hy + bhx * s + bhy * c):
+            return True
+    return False
+
+
 class OccupancyGrid:
     """A room's free space for a robot that keeps ``clearance`` from every box."""
 

@@ -23,6 +23,7 @@ from doppler_cli.envs.quadruped import (
     room_grid,
 )
 from doppler_cli.envs.quadruped_gait import FOOT_RADIUS, NEUTRAL_ANGLES
+from doppler_cli.envs.quadruped_grid import rectangle_overlaps
 from doppler_cli.envs.quadruped_scene import FOOTPRINT_HALF
 from doppler_cli.errors import InputError
 
@@ -290,6 +291,42 @@ def test_free_space_sampling_and_teleport(env):
     assert np.all(obs[3:] == 0) and np.all(env.cmd == 0)
     obs = env.teleport([pts[1][0], pts[1][1], 1.0])
     assert obs[2] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("center", "yaw", "expected"), [
+    ((0.0, 0.0), 0.0, True),             # on the box
+    ((1.5, 0.0), 0.0, False),            # 1.0 + 0.32 < 1.5: clear along x
+    ((1.25, 0.0), 0.0, True),            # 1.0 + 0.32 > 1.25
+    ((1.25, 0.0), math.pi / 2, False),   # turned: only 0.17 reaches back
+    ((1.2, 1.2), math.pi / 4, True),     # the long axis points into the box's corner
+    ((1.2, 1.2), -math.pi / 4, False),   # across the corner: the short side faces it
+])
+def test_rectangle_overlap_matches_a_dense_sample_of_the_rectangle(center, yaw, expected):
+    box = [(0.0, 0.0, 1.0, 1.0)]
+    hx, hy = FOOTPRINT_HALF
+    a, b = np.meshgrid(np.linspace(-hx, hx, 65), np.linspace(-hy, hy, 35))
+    c, s = math.cos(yaw), math.sin(yaw)
+    x, y = center[0] + a * c - b * s, center[1] + a * s + b * c
+    sampled = bool(np.any((np.abs(x) < 1.0) & (np.abs(y) < 1.0)))
+    assert sampled is expected
+    assert rectangle_overlaps(center, FOOTPRINT_HALF, yaw, box) is expected
+
+
+@pytest.mark.parametrize("where", [
+    "past the north wall", "in the wall", "on a piece of furniture", "against a wall",
+])
+def test_teleport_refuses_a_pose_the_robot_cannot_stand_on(env, where):
+    x0, x1, y0, y1 = env.room.bounds
+    item = env.room.items[0]
+    xy = {"past the north wall": (0.5 * (x0 + x1), y1 + 0.6),
+          "in the wall": (0.5 * (x0 + x1), y1 + 0.05),
+          "on a piece of furniture": item.center,
+          "against a wall": (x0 + 0.1, 0.5 * (y0 + y1))}[where]
+    env.reset(seed=0)
+    before = env.get_sim_state()
+    with pytest.raises(ValueError, match="not free"):
+        env.teleport(np.array(xy))
+    np.testing.assert_array_equal(env.get_sim_state(), before)
 
 
 # ------------------------------------------------------------------------------ tracking
