@@ -4,7 +4,8 @@ Replays plan records LO..HI-1 of a plan stream in the simulator (the rollout's p
 chunk) and records every decision of an option method (doppler, doppler-iid, q-guidance): the
 M candidates' values and what each candidate's own imagined labels do to φ over the rows the
 planner executes before it decides again (``planning.selection.outcome``: violated,
-unchanged, progressed, satisfied), which candidate was executed, and what the executed rows
+regressed, unchanged, progressed, satisfied, by φ's distance to satisfaction), which candidate
+was executed, and what the executed rows
 did to φ over the same steps. It prints one JSON object:
 
 - ``episodes``, ``satisfied``: the replayed episodes and how many were satisfied;
