@@ -43,8 +43,9 @@ declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # In the office room the option methods choose among their M options by the options' own
 # imagined labels first, then by Q (plan --option-select progress): on the same retrained
-# small-preset models it took the paper's office task from 56.7 to 71.7 % (3 seeds; every
-# argmax-Q rollout that went false ended in the door; BENCHMARKS.md, Table III). The lab keeps
+# small-preset models it takes the paper's office task from 56.7 to 83.3 %, perturbed from
+# 56.7 to 81.7 (3 seeds; every argmax-Q rollout that went false ended in the door;
+# BENCHMARKS.md, Table III). The lab keeps
 # Algorithm 1's argmax Q: the rule was not measured there.
 OFFICE_SELECT="--option-select progress"
 declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="$OFFICE_SELECT"
