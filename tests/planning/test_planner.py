@@ -132,6 +132,27 @@ def test_perturbation_near_an_avoided_region(env):
         assert not env.label(new[None]).any() and bool(env.is_free(new[None, :2])[0])
 
 
+def test_a_move_near_the_office_door_keeps_the_robot_inside_the_room():
+    # the ring round the door (north wall) reaches past the wall: the robot must still land
+    # on a pose it can stand on, not outside the room or in the wall
+    office = make("quadruped-office")
+    try:
+        phi = parse("~door U (corridor & (~table U seat))", office.region_spec.propositions)
+        assert avoided(phi, office.region_spec.propositions) == ["door"]
+        x0, x1, y0, y1 = office.room.bounds
+        obs, _ = office.reset(seed=0)
+        for i in range(40):
+            new, event = perturb(office, obs, phi, PerturbConfig(near=1.0),
+                                 np.random.default_rng(i), step=5)
+            assert event.near == "door"
+            assert x0 <= new[0] <= x1 and y0 <= new[1] <= y1
+            office.step(np.zeros(3))  # the physics finds no overlap to push out of
+            assert office.base_contacts() == 0
+            assert not office.label(new[None]).any()
+    finally:
+        office.close()
+
+
 def test_rollout_is_deterministic_and_seeded(no_models):
     cfg = _config(perturb=PerturbConfig(count=2), control_noise=0.1, max_steps=60, batch=2)
     specs = [_spec("~p3 U p0", key=f"t:1#{j}", start=START + [0, 0.1 * j, 0, 0])
