@@ -39,7 +39,7 @@ declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 # The option methods choose among their M options by the options' own imagined labels first,
 # then by Q (plan --option-select progress): Algorithm 1's argmax Q passed over options that
 # reach the formula's next region; on the same models this took the small preset from 75.0 /
-# 60.0 to 95.1 / 92.2 % (train / test, 3 seeds; BENCHMARKS.md, Table II). plan's default
+# 60.0 to 96.6 / 94.4 % (train / test, 3 seeds; BENCHMARKS.md, Table II). plan's default
 # stays argmax Q.
 PUSHT_SELECT="--option-select progress"
 declare -gA METHOD_PLAN_FLAGS=([doppler]="$PUSHT_SELECT" [doppler-iid]="$PUSHT_SELECT"
