@@ -19,7 +19,9 @@ Why a distance and not "φ changed": on a nested Until such as
 ``~door U (corridor & (~table U seat))`` entering the corridor gives
 ``φ | (~table U seat)`` (one step from the seat), and touching the table from there takes it
 back to φ (two steps); ranking every change as progress had the office rollouts loop
-corridor → table → corridor until they ran out of options.
+corridor → table → corridor until they ran out of options. A formula whose progression
+graph is too large to search (:data:`~doppler_cli.ltl.satisfaction_distance.MAX_STATES`)
+falls back to "any change is progress" rather than stopping the run.
 """
 
 from __future__ import annotations
@@ -49,10 +51,12 @@ def outcome(phi: Formula, trace: Sequence[frozenset[str]],
         now = progress(now, sigma)
     if now.is_const:
         return 4 if now == TRUE else 0
-    after = distance(now, alphabet)
+    try:
+        after, before = distance(now, alphabet), distance(phi, alphabet)
+    except ValueError:  # a progression graph too large to search: any change counts
+        return 2 if now == phi else 3
     if after is None:
         return 0  # nothing the labeller can produce satisfies it any more
-    before = distance(phi, alphabet)
     assert before is not None  # ``now`` is reachable from ``phi``
     return 3 if after < before else 2 if after == before else 1
 

@@ -127,3 +127,10 @@ def test_an_unchanged_option_beats_one_that_undoes_progress():
     got = select_by_progress([inside], cands, np.array([[0.0, 5.0]]), act_dim=1, steps=3,
                              label=label, sigma=sigma, alphabet=assignments_for(OFFICE))
     assert got.tolist() == [0]
+
+
+def test_a_formula_too_large_to_measure_falls_back_to_any_change(monkeypatch):
+    monkeypatch.setattr("doppler_cli.ltl.satisfaction_distance.MAX_STATES", 1)
+    phi = parse("F a & F b & F c & X X X X c", list(PROPS))  # not searched before
+    assert OUTCOMES[outcome(phi, [A], ALPHABET)] == "progressed"
+    assert OUTCOMES[outcome(phi, [], ALPHABET)] == "unchanged"
