@@ -46,7 +46,7 @@ declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # small-preset models it takes the paper's office task from 56.7 to 83.3 %, perturbed from
 # 56.7 to 81.7 (3 seeds; every argmax-Q rollout that went false ended in the door;
 # BENCHMARKS.md, Table III). The lab keeps
-# Algorithm 1's argmax Q: the rule was not measured there.
+# Algorithm 1's argmax Q: on the one lab seed measured the rule changed nothing.
 OFFICE_SELECT="--option-select progress"
 declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="$OFFICE_SELECT"
                                [doppler-iid/quadruped-office]="$OFFICE_SELECT")
