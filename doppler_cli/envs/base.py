@@ -94,7 +94,12 @@ class Env(ABC):
 
     @abstractmethod
     def teleport(self, position: np.ndarray) -> np.ndarray:
-        """Carry the robot (PushT: the block) to ``position`` at rest; returns the new obs."""
+        """Carry the robot (PushT: the block) to ``position`` at rest; returns the new obs.
+
+        A position the robot cannot occupy (outside the scene, overlapping a wall or
+        furniture) raises ``ValueError`` and leaves the env as it was, or is moved to the
+        nearest free spot (PushT's block): ``rollout --perturb`` draws again on the error,
+        and a pose accepted in a wall was how the quadruped left its office (e5d7e1b)."""
 
     @abstractmethod
     def schematic(self) -> Schematic:
