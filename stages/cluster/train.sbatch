@@ -45,18 +45,22 @@ train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
   cl_step "$name seed $seed" "$@" &
   wait $!
 }
+# The flags tables as stages/lib/pipeline.sh passes them: an option model's table flags before
+# DIFFUSION_STEPS / CRITIC_STEPS (a table's --steps is a default those override), the plan
+# model's own PLAN_MODEL_FLAGS after them (its schedule wins).
 for role in $NEEDED; do
   read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
   case "$role" in
     diffusion) train train-diffusion "$run/diffusion.pt" cl_launch "$DOPPLER" train-diffusion \
-        "$data" -o "$run/diffusion.pt" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
+        "$data" -o "$run/diffusion.pt" "${common[@]}" "${extra[@]}" "${steps_d[@]}" ;;
     critic) read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
       train train-critic "$run/critic.pt" cl_launch "$DOPPLER" train-critic "$data" \
         --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${steps_c[@]}" "${extra[@]}" ;;
+        "${common[@]}" "${extra[@]}" "${steps_c[@]}" ;;
     plan|policy)
       table=PLAN_HORIZON; [[ $role == policy ]] && table=POLICY_HORIZON
       h=$(pl_value "$table"); [[ -n "$h" ]] || cl_die "$table has no value for $ENV/$PRESET"
+      [[ $role == plan ]] && read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"
       train "train-$role" "$run/$role.pt" cl_launch "$DOPPLER" train-diffusion "$data" \
         -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
     regressor) read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"

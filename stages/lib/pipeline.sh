@@ -19,7 +19,9 @@
 #     PLAN_HORIZON                           horizon of RUN/plan.pt (diffuser, ltldog-s/-r)
 #     POLICY_HORIZON                         horizon of RUN/policy.pt (diffusion-policy)
 #     DIFFUSION_FLAGS CRITIC_FLAGS REGRESSOR_FLAGS PLAN_FLAGS ROLLOUT_FLAGS PERTURB_FLAGS
-#                                            extra flags of those stages (word-split)
+#                                            extra flags of those stages (word-split; the
+#                                            option models' come before --diffusion-steps and
+#                                            --critic-steps, so a table's --steps is a default)
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
 #   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/ENV/PRESET,
@@ -337,13 +339,13 @@ pl_train_role() {
       done_already "$run/diffusion.pt" && return 0
       read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
       stage "${prefix}train-diffusion seed $seed" "$DOPPLER" train-diffusion "$data" \
-        -o "$run/diffusion.pt" "${common[@]}" "${steps_d[@]}" "${extra[@]}" "${resume[@]}" $force ;;
+        -o "$run/diffusion.pt" "${common[@]}" "${extra[@]}" "${steps_d[@]}" "${resume[@]}" $force ;;
     critic)
       done_already "$run/critic.pt" && return 0
       read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
       stage "${prefix}train-critic seed $seed" "$DOPPLER" train-critic "$data" \
         --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${steps_c[@]}" "${extra[@]}" "${resume[@]}" $force ;;
+        "${common[@]}" "${extra[@]}" "${steps_c[@]}" "${resume[@]}" $force ;;
     plan|policy)
       local table=PLAN_HORIZON
       [[ $role == policy ]] && table=POLICY_HORIZON

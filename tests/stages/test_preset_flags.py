@@ -1,0 +1,110 @@
+"""The preset tables' training flags reach train-diffusion / train-critic the way
+stages/lib/pipeline.sh documents: a table's ``--steps`` is a default that ``--diffusion-steps``
+/ ``--critic-steps`` override, the plan model's own schedule comes after ``--diffusion-steps``,
+and the cluster's train job passes the same flags as the local pipeline. A fake ``doppler``
+(DOPPLER=...) records each command and makes its output, so the real stage scripts run in a
+second without training anything."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import stat
+from pathlib import Path
+
+from conftest import ROOT, run
+
+FAKE = """#!/usr/bin/env bash
+printf '%s\\n' "$*" >> "$FAKE_LOG"
+out="" prev=""
+for a in "$@"; do [[ $prev == -o ]] && out=$a; prev=$a; done
+if [[ -n $out ]]; then mkdir -p "$(dirname "$out")"; touch "$out"; fi
+[[ $1 == label ]] && mkdir -p "$2/data/labels"
+[[ $1 == train-critic && -n ${FAKE_STOP_AT_CRITIC:-} ]] && exit 3
+exit 0
+"""
+
+
+def fake_doppler(tmp_path: Path) -> tuple[Path, Path]:
+    exe = tmp_path / "doppler"
+    exe.write_text(FAKE)
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    return exe, tmp_path / "commands.log"
+
+
+def commands(log: Path, name: str) -> list[list[str]]:
+    return [shlex.split(line) for line in log.read_text().splitlines()
+            if line.split(" ", 1)[0] == name]
+
+
+def last_value(args: list[str], flag: str) -> str | None:
+    """What click sees for a repeated option: its last value."""
+    values = [args[i + 1] for i, a in enumerate(args[:-1]) if a == flag]
+    return values[-1] if values else None
+
+
+# A domain wrapper whose preset tables set --steps: the real quadruped.sh's declarations (it
+# only declares when sourced), then tables with a --steps of their own.
+TABLES = """source {root}/stages/quadruped.sh
+declare -gA DIFFUSION_FLAGS=([quadruped-office/small]="--steps 9000")
+declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
+"""
+
+
+def run_stage(tmp_path: Path, *extra: str) -> tuple[list[str], list[str]]:
+    """The wrapper's pipeline, office at the small preset, up to train-critic (where the fake
+    stops it): the train-diffusion and train-critic arguments."""
+    exe, log = fake_doppler(tmp_path)
+    wrapper = tmp_path / "wrapper.sh"
+    wrapper.write_text(TABLES.format(root=ROOT) + 'pipeline_main "$@"\n')
+    env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
+    r = run(["bash", wrapper, "--preset", "small", "--env", "quadruped-office", "--methods",
+             "doppler", "--seeds", "0", "--video", "0", "--out", tmp_path / "out", *extra],
+            env=env)
+    assert r.code == 3 and "stage 'train-critic seed 0' failed (exit 3)" in r.err, r.err
+    (diffusion,) = commands(log, "train-diffusion")
+    (critic,) = commands(log, "train-critic")
+    return diffusion, critic
+
+
+def test_a_tables_steps_reach_the_training(tmp_path):
+    diffusion, critic = run_stage(tmp_path)
+    assert last_value(diffusion, "--steps") == "9000"
+    assert last_value(critic, "--steps") == "12000"
+
+
+def test_the_steps_flags_override_the_tables(tmp_path):
+    diffusion, critic = run_stage(tmp_path, "--diffusion-steps", "40", "--critic-steps", "500")
+    assert last_value(diffusion, "--steps") == "40"
+    assert last_value(critic, "--steps") == "500"
+
+
+def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
+    """train.sbatch for one seed (no SLURM: the array index given by hand) on a root whose
+    quadruped.sh is the wrapper: a table's --steps is a default that DIFFUSION_STEPS /
+    CRITIC_STEPS override, and the long-horizon plan model gets PLAN_MODEL_FLAGS (the real
+    table: --batch-size 64 --steps 3000) after DIFFUSION_STEPS, as stages/lib/pipeline.sh
+    passes them."""
+    exe, log = fake_doppler(tmp_path)
+    root = tmp_path / "root"
+    (root / "stages").mkdir(parents=True)
+    (root / "stages" / "cluster").symlink_to(ROOT / "stages" / "cluster")
+    (root / "stages" / "quadruped.sh").write_text(TABLES.format(root=ROOT))
+    for steps, want_d, want_c in (("", "9000", "12000"), ("700", "700", "700")):
+        out = tmp_path / f"out{steps}"
+        out.mkdir()
+        cfg = out / "cluster.env"
+        settings = {"DOPPLER_ROOT": root, "DOPPLER": exe, "DOMAIN": "quadruped",
+                    "ENV": "quadruped-office", "PRESET": "small", "OUT": out, "SEEDS": "0",
+                    "NEEDED": "diffusion critic plan", "DIFFUSION_STEPS": steps,
+                    "CRITIC_STEPS": steps, "NPROC": "1", "DEVICE": "cpu", "THREADS": "1"}
+        cfg.write_text("".join(f"{k}={shlex.quote(str(v))}\n" for k, v in settings.items()))
+        env = {**os.environ, "CLUSTER_CONFIG": str(cfg), "DOPPLER_ROOT": str(root),
+               "FAKE_LOG": str(log), "SLURM_ARRAY_TASK_ID": "0"}
+        r = run(["bash", ROOT / "stages" / "cluster" / "train.sbatch"], env=env)
+        assert r.code == 0, r.err
+        option, plan = commands(log, "train-diffusion")[-2:]
+        assert last_value(option, "--steps") == want_d
+        assert last_value(commands(log, "train-critic")[-1], "--steps") == want_c
+        assert "--horizon" in plan and last_value(plan, "--steps") == "3000"
+        assert last_value(plan, "--batch-size") == "64"
