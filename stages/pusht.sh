@@ -30,9 +30,12 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The push pays under φ = true only (the regions first, then the push) and true is a quarter
 # of each batch's formulas: +9 points on the training tasks at the small preset over 3 seeds,
-# test tasks and score level (BENCHMARKS.md, Table II). train-critic's own defaults stay the
-# plain r_LTL + w ΔR under every formula.
-PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25"
+# test tasks and score level. The push weight is w = 2 (train-critic's default on pusht is
+# 0.5): with the planner's --option-select progress below, over 3 seeds it raised the score
+# from 0.297 / 0.290 to 0.310 / 0.314 (train / test) and test satisfaction from 94.4 to 97.2 %,
+# training satisfaction level (96.6 / 96.3; BENCHMARKS.md, Table II). train-critic's own
+# defaults stay the plain r_LTL + 0.5 ΔR under every formula.
+PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25 --task-reward-weight 2.0"
 declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC" [paper]="$PUSHT_CRITIC")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")

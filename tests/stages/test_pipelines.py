@@ -59,8 +59,9 @@ def test_every_domain_makes_its_artifacts(smoke):
                 assert (seed / name).stat().st_size > 0, (domain, name)
             assert not (seed / "plan.pt").exists()  # no method asked for a long-horizon model
             training = torch.load(seed / "critic.pt", weights_only=True)["training"]
-            # PushT's stage critic: the push under true only, true a quarter of the draw
-            want = ({"task_reward_weight": 0.5, "task_reward_phase": "satisfied",
+            # PushT's stage critic: the push (weight 2) under true only, true a quarter of
+            # the draw
+            want = ({"task_reward_weight": 2.0, "task_reward_phase": "satisfied",
                      "true_share": 0.25} if domain == "pusht" else
                     {"task_reward_weight": 0.0, "task_reward_phase": "always",
                      "true_share": None})
