@@ -60,7 +60,7 @@ for role in $NEEDED; do
     plan|policy)
       table=PLAN_HORIZON; [[ $role == policy ]] && table=POLICY_HORIZON
       h=$(pl_value "$table"); [[ -n "$h" ]] || cl_die "$table has no value for $ENV/$PRESET"
-      [[ $role == plan ]] && read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"
+      if [[ $role == plan ]]; then read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"; fi
       train "train-$role" "$run/$role.pt" cl_launch "$DOPPLER" train-diffusion "$data" \
         -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
     regressor) read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"
