@@ -3,7 +3,10 @@
 For each file (a collected PushT dataset or rollout results), each episode's R at its first
 row and its max R over the episode, with R = clip(coverage / 0.95, 0, 1)
 (:func:`doppler_cli.envs.pusht.task_reward`, the report's score). A collection's figure is
-what the offline data demonstrates, the bar a learned push is measured against.
+what the offline data demonstrates, the bar a learned push is measured against. For rollout
+results, also the push phase of the satisfied episodes: the step at which the labelled rows
+progressed φ to ``true``, the max R before it, and the gain max R after it − R at it (what
+the planner's push under φ = ``true`` added in the steps left).
 
     .venv/bin/python bench/push_score.py runs/pusht-small-600/data.zarr \\
         runs/pusht-phw2-dist/seed-0/rollout-doppler.zarr
@@ -18,6 +21,7 @@ import numpy as np
 
 from doppler_cli.artifacts import open_dataset
 from doppler_cli.envs.pusht import task_reward
+from doppler_cli.ltl import TRUE, parse, progress
 
 
 def push_score(path: str) -> dict[str, float | int | str]:
@@ -27,12 +31,41 @@ def push_score(path: str) -> dict[str, float | int | str]:
             raise SystemExit(f"{path}: not a PushT file (env {ds.attrs.get('env_id')!r})")
         r = task_reward(np.asarray(ds["data/obs"], dtype=np.float64))
         ends = np.asarray(ds["meta/episode_ends"], dtype=np.int64)
+        rollout = "meta/formula" in ds
+        if rollout:
+            props = list(ds.attrs["propositions"])
+            labels = np.asarray(ds["data/labels"], dtype=bool)
+            formulas = [str(f) for f in ds["meta/formula"]]
+            verdicts = [str(v) for v in ds["meta/verdict"]]
     starts = np.r_[0, ends[:-1]]
     best = np.array([r[a:b].max() for a, b in zip(starts, ends, strict=True)])
-    return {"path": path, "episodes": len(ends),
-            "mean_steps": round(float(np.mean(ends - starts)), 1),
-            "start_R": round(float(r[starts].mean()), 3), "max_R": round(float(best.mean()), 3),
-            "share_max_R_over_0.5": round(float((best > 0.5).mean()), 3)}
+    out: dict[str, float | int | str] = {
+        "path": path, "episodes": len(ends),
+        "mean_steps": round(float(np.mean(ends - starts)), 1),
+        "start_R": round(float(r[starts].mean()), 3), "max_R": round(float(best.mean()), 3),
+        "share_max_R_over_0.5": round(float((best > 0.5).mean()), 3)}
+    if rollout:
+        phase = [push_phase(r[a:b], labels[a:b], parse(f, props), props)
+                 for a, b, f, v in zip(starts, ends, formulas, verdicts, strict=True)
+                 if v == "satisfied"]
+        phase = [x for x in phase if x is not None]
+        if phase:
+            t, before, gain, left = np.array(phase, dtype=np.float64).T
+            out.update({"satisfied": len(phase), "satisfied_at_step": round(float(t.mean()), 1),
+                        "steps_left": round(float(left.mean()), 1),
+                        "max_R_before": round(float(before.mean()), 3),
+                        "R_gain_after": round(float(gain.mean()), 3)})
+    return out
+
+
+def push_phase(r: np.ndarray, labels: np.ndarray, phi, props: list[str]
+               ) -> tuple[int, float, float, int] | None:
+    """(step φ became true, max R up to it, max R after it − R at it, steps after it)."""
+    for t, row in enumerate(labels):
+        phi = progress(phi, [p for p, x in zip(props, row, strict=True) if x])
+        if phi == TRUE:
+            return t, float(r[:t + 1].max()), float(r[t:].max() - r[t]), len(r) - t
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
