@@ -30,6 +30,9 @@ __all__ = ["MAX_STATES", "distance"]
 MAX_STATES = 20_000  # progression graphs of the committed tasks have tens of formulas
 
 _known: dict[tuple[frozenset[str], ...], dict[Formula, int | None]] = {}
+# Searches that overflowed, with the MAX_STATES they overflowed at: the planner falls back on
+# every candidate of every decision, and must not redo a MAX_STATES-formula search each time.
+_too_large: dict[tuple[frozenset[str], ...], dict[Formula, int]] = {}
 
 
 def distance(formula: Formula, alphabet: Sequence[Iterable[str]]) -> int | None:
@@ -44,7 +47,14 @@ def distance(formula: Formula, alphabet: Sequence[Iterable[str]]) -> int | None:
         raise ValueError("the alphabet must hold at least one assignment")
     known = _known.setdefault(key, {})
     if formula not in known:
-        known.update(_search(formula, key))
+        failed = _too_large.setdefault(key, {})
+        if failed.get(formula, -1) >= MAX_STATES:
+            raise ValueError(f"progression graph of {formula} exceeds {MAX_STATES} formulas")
+        try:
+            known.update(_search(formula, key))
+        except ValueError:
+            failed[formula] = MAX_STATES
+            raise
     return known[formula]
 
 

@@ -65,3 +65,22 @@ def test_a_graph_too_large_is_refused(monkeypatch):
     with pytest.raises(ValueError, match="exceeds"):
         distance(parse("F a & F b & F c", list(PROPS)), EXCLUSIVE)
     assert MAX_STATES > 1000
+
+
+def test_a_graph_too_large_is_searched_once(monkeypatch):
+    import doppler_cli.ltl.satisfaction_distance as sd
+
+    calls = []
+    search = sd._search
+    monkeypatch.setattr(sd, "_search", lambda *a: calls.append(a) or search(*a))
+    monkeypatch.setattr(sd, "_known", {})  # nothing cached by the other tests
+    monkeypatch.setattr(sd, "_too_large", {})
+    monkeypatch.setattr(sd, "MAX_STATES", 2)
+    phi = parse("F a & F b & F c", list(PROPS))
+    for _ in range(3):
+        with pytest.raises(ValueError, match="exceeds"):
+            distance(phi, EXCLUSIVE)
+    assert len(calls) == 1
+    monkeypatch.setattr(sd, "MAX_STATES", 20_000)  # a larger limit searches again
+    assert distance(phi, EXCLUSIVE) == 3
+    assert len(calls) == 2
