@@ -36,36 +36,30 @@ run="$OUT/seed-$seed"
 mkdir -p "$run"
 common=(--preset "$PRESET" --seed "$seed" --device "$DEVICE" --resume)
 [[ -n "${THREADS:-}" ]] && common+=(--threads "$THREADS")
-steps_d=() steps_c=()
-[[ -n "${DIFFUSION_STEPS:-}" ]] && steps_d=(--steps "$DIFFUSION_STEPS")
-[[ -n "${CRITIC_STEPS:-}" ]] && steps_c=(--steps "$CRITIC_STEPS")
 train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
   local name=$1 output=$2; shift 2
   [[ -e "$output" ]] && { echo "-- skip: $output exists" >&2; return 0; }
   cl_step "$name seed $seed" "$@" &
   wait $!
 }
-# The flags tables as stages/lib/pipeline.sh passes them: an option model's table flags before
-# DIFFUSION_STEPS / CRITIC_STEPS (a table's --steps is a default those override), the plan
-# model's own PLAN_MODEL_FLAGS after them (its schedule wins).
+# The flags tables in the order stages/lib/pipeline.sh passes them (pl_role_flags).
 for role in $NEEDED; do
-  read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
+  pl_role_flags "$role" "${DIFFUSION_STEPS:-}" "${CRITIC_STEPS:-}"
   case "$role" in
     diffusion) train train-diffusion "$run/diffusion.pt" cl_launch "$DOPPLER" train-diffusion \
-        "$data" -o "$run/diffusion.pt" "${common[@]}" "${extra[@]}" "${steps_d[@]}" ;;
-    critic) read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
+        "$data" -o "$run/diffusion.pt" "${common[@]}" "${PL_FLAGS[@]}" ;;
+    critic)
       train train-critic "$run/critic.pt" cl_launch "$DOPPLER" train-critic "$data" \
         --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${extra[@]}" "${steps_c[@]}" ;;
+        "${common[@]}" "${PL_FLAGS[@]}" ;;
     plan|policy)
       table=PLAN_HORIZON; [[ $role == policy ]] && table=POLICY_HORIZON
       h=$(pl_value "$table"); [[ -n "$h" ]] || cl_die "$table has no value for $ENV/$PRESET"
-      if [[ $role == plan ]]; then read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"; fi
       train "train-$role" "$run/$role.pt" cl_launch "$DOPPLER" train-diffusion "$data" \
-        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" ;;
-    regressor) read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"
+        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${PL_FLAGS[@]}" ;;
+    regressor)
       train train-regressor "$run/regressor.pt" "$DOPPLER" train-regressor "$data" \
         --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
-        "${extra[@]}" ;;
+        "${PL_FLAGS[@]}" ;;
   esac
 done

@@ -21,7 +21,8 @@
 #     DIFFUSION_FLAGS CRITIC_FLAGS REGRESSOR_FLAGS PLAN_FLAGS ROLLOUT_FLAGS PERTURB_FLAGS
 #                                            extra flags of those stages (word-split; the
 #                                            option models' come before --diffusion-steps and
-#                                            --critic-steps, so a table's --steps is a default)
+#                                            --critic-steps, so a table's --steps is a default:
+#                                            pl_role_flags)
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
 #   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/ENV/PRESET,
@@ -116,6 +117,32 @@ pl_lookup() {
 }
 # pl_value TABLE: TABLE's value for the current env and preset.
 pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
+# pl_role_flags ROLE DIFFUSION_STEPS CRITIC_STEPS: set PL_FLAGS to ROLE's preset-table flags and
+# --steps (from the given step counts; empty: none) in the order the tables document: an
+# option model's (and the regressor's) table first, so a table's --steps is a default the
+# step counts override; the long-horizon models' after them, so PLAN_MODEL_FLAGS' schedule
+# wins. The local pipeline and the cluster's train job both build their commands with it.
+pl_role_flags() {
+  local role=$1 steps=() table extra
+  case "$role" in
+    diffusion) table=DIFFUSION_FLAGS ;;
+    critic) table=CRITIC_FLAGS ;;
+    plan) table=PLAN_MODEL_FLAGS ;;
+    policy) table=DIFFUSION_FLAGS ;;
+    regressor) table=REGRESSOR_FLAGS ;;
+    *) PL_FLAGS=(); return 0 ;;  # a role without a table
+  esac
+  if [[ $role == critic ]]; then
+    [[ -z "$3" ]] || steps=(--steps "$3")
+  elif [[ $role != regressor ]]; then
+    [[ -z "$2" ]] || steps=(--steps "$2")
+  fi
+  read -ra extra <<< "$(pl_value "$table")"
+  case "$role" in
+    plan|policy) PL_FLAGS=("${steps[@]}" "${extra[@]}") ;;
+    *) PL_FLAGS=("${extra[@]}" "${steps[@]}") ;;
+  esac
+}
 # pl_plan_flags METHOD: PLAN_FLAGS, then METHOD_PLAN_FLAGS of METHOD in the current env and
 # preset (keys METHOD/ENV/PRESET, METHOD/ENV, METHOD/PRESET, METHOD; word-split by the caller).
 pl_plan_flags() {
@@ -329,23 +356,18 @@ pl_cleanup() {
 pl_train_role() {
   local role=$1 run=$2 seed=$3 resume=()
   [[ -n "$force" ]] || resume=(--resume)
-  local steps_d=() steps_c=()
-  [[ -n "$diffusion_steps" ]] && steps_d=(--steps "$diffusion_steps")
-  [[ -n "$critic_steps" ]] && steps_c=(--steps "$critic_steps")
   local common=(--preset "$preset" --threads "$threads" --seed "$seed")
-  local extra
+  pl_role_flags "$role" "$diffusion_steps" "$critic_steps"
   case "$role" in
     diffusion)
       done_already "$run/diffusion.pt" && return 0
-      read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
       stage "${prefix}train-diffusion seed $seed" "$DOPPLER" train-diffusion "$data" \
-        -o "$run/diffusion.pt" "${common[@]}" "${extra[@]}" "${steps_d[@]}" "${resume[@]}" $force ;;
+        -o "$run/diffusion.pt" "${common[@]}" "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
     critic)
       done_already "$run/critic.pt" && return 0
-      read -ra extra <<< "$(pl_value CRITIC_FLAGS)"
       stage "${prefix}train-critic seed $seed" "$DOPPLER" train-critic "$data" \
         --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${extra[@]}" "${steps_c[@]}" "${resume[@]}" $force ;;
+        "${common[@]}" "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
     plan|policy)
       local table=PLAN_HORIZON
       [[ $role == policy ]] && table=POLICY_HORIZON
@@ -353,20 +375,14 @@ pl_train_role() {
       h=$(pl_value "$table")
       [[ -n "$h" ]] || pl_fail "$table has no value for $cur_env at preset $preset"
       done_already "$run/$role.pt" && return 0
-      if [[ $role == plan ]]; then  # the long-horizon model has its own schedule
-        read -ra extra <<< "$(pl_value PLAN_MODEL_FLAGS)"
-      else
-        read -ra extra <<< "$(pl_value DIFFUSION_FLAGS)"
-      fi
       stage "${prefix}train-$role seed $seed" "$DOPPLER" train-diffusion "$data" \
-        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${steps_d[@]}" "${extra[@]}" \
+        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${PL_FLAGS[@]}" \
         "${resume[@]}" $force ;;
     regressor)
       done_already "$run/regressor.pt" && return 0
-      read -ra extra <<< "$(pl_value REGRESSOR_FLAGS)"
       stage "${prefix}train-regressor seed $seed" "$DOPPLER" train-regressor "$data" \
         --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
-        "${extra[@]}" "${resume[@]}" $force ;;
+        "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
   esac
 }
 
