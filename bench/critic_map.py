@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from doppler_cli.artifacts import open_dataset
 from doppler_cli.evaluation.critic_map import write_critic_map
 from doppler_cli.learn.train_critic import diffusion_proposer, load_closure
 from doppler_cli.models.checkpoint import load_diffusion
@@ -40,9 +41,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", type=Path, required=True, help="PNG to write")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-
-    from doppler_cli.artifacts import open_dataset
-
     diffusion = load_diffusion(args.run / "diffusion.pt")
     critic = load_critic(args.run / "critic.pt", env_id=diffusion.env_id)
     closure, _ = load_closure(args.closure)

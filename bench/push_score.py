@@ -21,7 +21,8 @@ import numpy as np
 
 from doppler_cli.artifacts import open_dataset
 from doppler_cli.envs.pusht import task_reward
-from doppler_cli.ltl import TRUE, parse, progress
+from doppler_cli.evaluation.videos import formula_trace
+from doppler_cli.ltl import TRUE, Formula, parse
 
 
 def push_score(path: str) -> dict[str, float | int | str]:
@@ -58,14 +59,13 @@ def push_score(path: str) -> dict[str, float | int | str]:
     return out
 
 
-def push_phase(r: np.ndarray, labels: np.ndarray, phi, props: list[str]
+def push_phase(r: np.ndarray, labels: np.ndarray, phi: Formula, props: list[str]
                ) -> tuple[int, float, float, int] | None:
     """(step φ became true, max R up to it, max R after it − R at it, steps after it)."""
-    for t, row in enumerate(labels):
-        phi = progress(phi, [p for p, x in zip(props, row, strict=True) if x])
-        if phi == TRUE:
-            return t, float(r[:t + 1].max()), float(r[t:].max() - r[t]), len(r) - t
-    return None
+    t = next((i for i, f in enumerate(formula_trace(phi, labels, props)) if f == TRUE), None)
+    if t is None:
+        return None
+    return t, float(r[:t + 1].max()), float(r[t:].max() - r[t]), len(r) - t
 
 
 def main(argv: list[str] | None = None) -> int:
