@@ -85,6 +85,21 @@ _MARGIN = 2.0  # clearance kept between agent and block (and block and walls) wh
 TASK_REWARD_WEIGHT = 0.5
 
 
+def _pd_step() -> tuple[float, float]:
+    """(a, b) with p' - t = a (p - t) + b v over one control step of the PD loop in
+    :meth:`PushTEnv.step` (semi-implicit Euler on the kinematic agent, per axis): the next
+    position is a linear function of position, velocity and target."""
+    dt = 1.0 / SIM_HZ
+    sub = np.array([[1.0 - K_P * dt * dt, (1.0 - K_V * dt) * dt], [-K_P * dt, 1.0 - K_V * dt]])
+    m = np.linalg.matrix_power(sub, SIM_HZ // CONTROL_HZ)
+    return float(m[0, 0]), float(m[0, 1])
+
+
+# The agent's next position after one step from position p, velocity v toward target t:
+# p' = t + a (p - t) + b v with (a, b) = PD_STEP (a = 0.704: 30 % of the way from rest).
+PD_STEP = _pd_step()
+
+
 def task_reward(obs: np.ndarray) -> np.ndarray:
     """DP's reward clip(coverage / 0.95, 0, 1) of observations (..., 5) (agent xy, block xy,
     block angle), vectorized: float64 of the leading shape."""
@@ -322,8 +337,20 @@ class PushTEnv(Env):
         }
 
     def track(self, obs: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """The action is the planned next agent position (``target[:2]``), inside the workspace."""
-        t = np.asarray(target, dtype=np.float64).reshape(-1)[:2]
+        """The PD target that puts the agent on the planned next position ``target[:2]`` after
+        this control step, from the agent position in ``obs`` and the env's own agent velocity
+        (obs has none: call it on the env whose state ``obs`` is), clipped to the workspace.
+
+        Asking for the planned position itself, as this did until now, moves the agent only 30 %
+        of the way from rest (:data:`PD_STEP`): the executed agent lagged its plan, and the push
+        it delivered was a fifth of the push the option imagined (BENCHMARKS.md, Table II). The
+        collected data's actions lead the agent in just this way, so the target is what the
+        data would have done to reach the planned row; the kinematic agent makes it exact."""
+        goal = np.asarray(target, dtype=np.float64).reshape(-1)[:2]
+        p0 = np.asarray(obs, dtype=np.float64).reshape(-1)[:2]
+        v0 = self._state[2:4]
+        stay, carry = PD_STEP
+        t = (goal - stay * p0 - carry * v0) / (1.0 - stay)
         return np.clip(t, self.action_low, self.action_high)
 
     # ---------------------------------------------------------------- placement

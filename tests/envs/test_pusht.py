@@ -268,10 +268,22 @@ def test_teleport_moves_the_block(env: PushTEnv):
     assert np.array_equal(env.get_sim_state()[2:4], [0, 0])
 
 
-def test_track_is_the_planned_agent_position(env: PushTEnv):
-    obs, _ = env.reset(seed=0)
-    assert np.array_equal(env.track(obs, np.array([10.0, 20.0, 1, 2, 3])), [10.0, 20.0])
-    assert np.array_equal(env.track(obs, np.array([-5.0, 700.0])), [0.0, 512.0])
+def test_track_lands_the_agent_on_the_planned_position(env: PushTEnv):
+    # The PD loop of DP's PushT moves the agent part of the way to its target; track must ask
+    # for the target that ends the step exactly on the planned row, whatever the agent's speed.
+    env.reset(options={"sim_state": np.array([200.0, 100.0, 40.0, -25.0, 300, 300, 0, 0, 0, 0])})
+    obs = env.step(np.array([210.0, 95.0]))[0]  # moving now, away from the block
+    assert np.linalg.norm(env.get_sim_state()[2:4]) > 1.0
+    for goal in ([214.0, 97.0], [209.0, 104.0], [209.0, 104.0]):
+        a = env.track(obs, np.array([*goal, 1, 2, 3]))
+        obs = env.step(a)[0]
+        np.testing.assert_allclose(obs[:2], goal, atol=1e-6)
+    # Asking for the planned position itself would fall short of it from rest.
+    env.reset(options={"state": np.array([200.0, 100.0, 300, 300, 0])})
+    short = env.step(np.array([210.0, 100.0]))[0][0]
+    assert 202.0 < short < 204.0  # 30 % of the way (PD_STEP)
+    # Targets beyond the workspace are clipped to it.
+    assert np.array_equal(env.track(obs, np.array([-50.0, 900.0])), [0.0, 512.0])
 
 
 # ------------------------------------------------------------------------------ collector
