@@ -24,7 +24,11 @@ did to φ over the same steps. It prints one JSON object:
 
 ``--push-rule imagined`` executes, under φ = ``true``, the candidate whose imagined rows end
 with the highest R (Q where all are equal) instead of the planner's own choice, to measure
-whether the model's imagined block poses can steer the push.
+whether the model's imagined block poses can steer the push. ``--push-rule oracle`` executes
+the candidate whose rows, tracked in a copy of the episode's simulator state, really end with
+the highest R: not a planner (it looks ahead in the simulator), but the bound on what the
+critic's choice among the same M options could push, which splits the push's shortfall
+between the option model (what its options can deliver) and the critic (which one it picks).
 
 ``--select`` overrides the records' ``settings.select`` (the plan's ``--option-select``) so one
 plan stream measures both rules. A chunk's float sums depend on its rows, so a subset's
@@ -68,10 +72,12 @@ class Recording(Method):
 
     def __init__(self, inner: Method, owner: dict[int, str], steps: int, act_dim: int,
                  label: Any, sigma: Any, alphabet: Any, select: str, reward: Any = None,
-                 push_rule: str = "planner") -> None:
+                 push_rule: str = "planner", envs: Any = None) -> None:
         self.inner, self.owner, self.steps, self.act_dim = inner, owner, steps, act_dim
         self.label, self.sigma, self.alphabet, self.select = label, sigma, alphabet, select
         self.reward, self.push_rule = reward, push_rule
+        # push_rule oracle: episode key -> its simulator (the planner's env of that episode)
+        self.envs = envs
         self.name, self.requires = inner.name, inner.requires
         self.open_loop, self.execution = inner.open_loop, inner.execution
         self.log: dict[str, list[dict[str, Any]]] = {}
@@ -99,6 +105,12 @@ class Recording(Method):
                 for j, phi in enumerate(formulas):
                     if phi == TRUE and imagined[j].max() > imagined[j].min():
                         pick[j] = int(np.argmax(imagined[j]))
+            if self.push_rule == "oracle":
+                for j, (phi, gen) in enumerate(zip(formulas, generators, strict=True)):
+                    if phi == TRUE:
+                        real = self._tracked_reward(self.envs[self.owner[gen.initial_seed()]],
+                                                    states[j], d.candidates[j])
+                        pick[j] = int(np.argmax(real))
         for j, gen in enumerate(generators):
             self.log.setdefault(self.owner[gen.initial_seed()], []).append({
                 "phi": formulas[j], "outcomes": [int(o) for o in outs[j]],
@@ -107,6 +119,31 @@ class Recording(Method):
         # with --push-rule imagined the planner keeps this choice (its select is critic)
         return d if self.push_rule == "planner" else d.choosing(pick)
 
+    def _tracked_reward(self, env: Any, obs: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """R at the end of each candidate's first ``steps`` rows tracked from env's state; the
+        env is left exactly as it was (its step counter included)."""
+        saved, t_saved = env.get_sim_state(), env._t
+        out = []
+        for cand in candidates:
+            o = env.set_sim_state(saved)
+            for row in cand[1:self.steps + 1]:
+                o = env.step(env.track(o, row[self.act_dim:]))[0]
+            out.append(float(self.reward(o[None])[0]))
+        env.set_sim_state(saved)
+        env._t = t_saved
+        return np.asarray(out)
+
+
+class _EnvsByKey:
+    """Episode key -> the env the planner built for it (they are built before the first
+    decision, one per episode in the order of the specs)."""
+
+    def __init__(self, envs: list[Any], keys: list[str]) -> None:
+        self.envs, self.index = envs, {k: i for i, k in enumerate(keys)}
+
+    def __getitem__(self, key: str) -> Any:
+        return self.envs[self.index[key]]
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -114,9 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--records", default="0:64", help="LO:HI, records LO..HI-1 (one chunk)")
     ap.add_argument("--select", choices=SELECTIONS, default=None,
                     help="option selection (default: the records' own)")
-    ap.add_argument("--push-rule", choices=("planner", "imagined"), default="planner",
-                    help="under φ = true: the planner's choice, or the candidate whose "
-                         "imagined rows end with the highest task reward")
+    ap.add_argument("--push-rule", choices=("planner", "imagined", "oracle"), default="planner",
+                    help="under φ = true: the planner's choice, the candidate whose "
+                         "imagined rows end with the highest task reward, or the one whose "
+                         "rows tracked in the simulator do (a bound, not a planner)")
     ap.add_argument("--models", default=None, help="models folder (default: the records')")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args(argv)
@@ -146,11 +184,17 @@ def main(argv: list[str] | None = None) -> int:
 
     steps = int(setup.config.replan_every)
     reward = env_task_reward(records[0].env)
+    built: list[Any] = []  # the planner builds one env per episode, in the order of specs
+
+    def make_env() -> Any:
+        built.append(make(records[0].env))
+        return built[-1]
+
+    by_key = _EnvsByKey(built, [s.key for s in specs])
     method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, alphabet,
-                       select, reward, args.push_rule)
+                       select, reward, args.push_rule, by_key)
     results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
-                                mode="rollout", make_env=lambda: make(records[0].env),
-                                act_dim=env.act_dim))
+                                mode="rollout", make_env=make_env, act_dim=env.act_dim))
     out: dict[str, Any] = {"plans": str(args.plans), "records": [lo, hi], "select": select,
                            "push_rule": args.push_rule,
                            "episodes": len(results),
