@@ -74,6 +74,17 @@ def check_threads(threads: int | None) -> None:
         raise InputError(f"--threads must be >= 1, got {threads}")
 
 
+def parse_dims(value: str | None, flag: str, example: str) -> tuple[int, ...] | None:
+    """A comma-separated list of integers (``"0,1"``), None when not given; InputError naming
+    ``flag`` and an ``example`` otherwise (ranges are the caller's to check)."""
+    if value is None:
+        return None
+    try:
+        return tuple(int(v) for v in value.replace(" ", "").split(",") if v)
+    except ValueError:
+        raise InputError(f"{flag}: expected integers like {example}, got '{value}'") from None
+
+
 def parse_sizes(value: str | None, flag: str, example: str) -> tuple[int, ...] | None:
     """A comma-separated list of positive integers (``"1,2,4"``), None when not given;
     InputError naming ``flag`` and an ``example`` otherwise."""

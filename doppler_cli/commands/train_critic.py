@@ -12,6 +12,7 @@ from doppler_cli.commands._training import (
     check_threads,
     checkpoint_options,
     device_options,
+    parse_dims,
     parse_sizes,
     preset_option,
     schedule_options,
@@ -58,6 +59,10 @@ from doppler_cli.commands._training import (
               help="Applications of the shared R-GCN layer (default 8).")
 @click.option("--option-actions/--no-option-actions", default=None,
               help="Also feed the option's actions to the critic (default: states only).")
+@click.option("--option-dims", type=str, default=None,
+              help="Comma-separated obs dims of the option's rows the critic sees, e.g. 0,1 "
+                   "(PushT: the agent's path, not the imagined block); default: all. The "
+                   "state input keeps every dim.")
 @click.option("--shared-encoder/--separate-encoders", default=None,
               help="One R-GCN formula encoder for both value heads (default) or one each.")
 @click.option("--bank-states", type=int, default=None,
@@ -107,7 +112,7 @@ def train_critic_command(
     n_targets: int | None, gamma: float | None, tau: float | None, target_every: int | None,
     noise_std: float | None, noise_clip: float | None, hidden: str | None,
     gnn_hidden: int | None, gnn_layers: int | None, option_actions: bool | None,
-    shared_encoder: bool | None,
+    option_dims: str | None, shared_encoder: bool | None,
     bank_states: int | None, bank_chunks: int | None, bank_refresh: int | None,
     sample_batch: int | None, holdout: float | None, eval_pairs: int | None,
     task_reward_weight: float | None, true_share: float | None,
@@ -144,6 +149,7 @@ def train_critic_command(
         "noise_std": noise_std, "noise_clip": noise_clip,
         "hidden": parse_sizes(hidden, "--hidden", "256,256"),
         "gnn_hidden": gnn_hidden, "gnn_layers": gnn_layers, "option_actions": option_actions,
+        "option_dims": parse_dims(option_dims, "--option-dims", "0,1"),
         "shared_encoder": shared_encoder,
         "bank_states": bank_states, "bank_chunks": bank_chunks, "bank_refresh": bank_refresh,
         "sample_batch": sample_batch, "holdout": holdout, "eval_pairs": eval_pairs,

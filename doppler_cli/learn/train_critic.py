@@ -157,6 +157,8 @@ class CriticTrainConfig:
     gnn_layers: int = 8
     option_actions: bool = False
     shared_encoder: bool = True
+    # The obs dims of the option rows the critic sees (None: all; PushT's agent path: (0, 1)).
+    option_dims: tuple[int, ...] | None = None
     holdout: float = 0.02
     eval_pairs: int = 2048
     sample_batch: int = 256
@@ -175,6 +177,10 @@ class CriticTrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
+        if self.option_dims is None:
+            del d["option_dims"]  # training states from before the field resume as they were
+        else:
+            d["option_dims"] = list(self.option_dims)
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,
@@ -183,7 +189,7 @@ class CriticTrainConfig:
                             propositions=tuple(propositions), hidden=self.hidden,
                             gnn_hidden=self.gnn_hidden, gnn_layers=self.gnn_layers,
                             option_actions=self.option_actions,
-                            shared_encoder=self.shared_encoder)
+                            shared_encoder=self.shared_encoder, option_dims=self.option_dims)
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -211,11 +217,17 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
     values = apply_preset(PRESETS, preset, overrides, CriticTrainConfig.__dataclass_fields__,
                           "critic training")
     values["hidden"] = tuple(int(h) for h in values.get("hidden", (256, 256)))
+    if values.get("option_dims") is not None:
+        values["option_dims"] = tuple(int(d) for d in values["option_dims"])
     cfg = CriticTrainConfig(**values)
     check_at_least(cfg, ("batch_size", "steps", "n_targets", "bank_states", "bank_chunks",
                          "checkpoint_every", "log_every", "target_every", "gnn_hidden",
                          "gnn_layers", "sample_batch"), 1)
     check_at_least(cfg, ("bank_refresh", "eval_pairs"), 0)
+    if cfg.option_dims is not None and (not cfg.option_dims or min(cfg.option_dims) < 0
+                                        or len(set(cfg.option_dims)) != len(cfg.option_dims)):
+        raise InputError(f"--option-dims must be distinct obs dims >= 0, got "
+                         f"'{','.join(map(str, cfg.option_dims))}'")
     if cfg.targets not in TARGET_MODES:
         raise InputError(f"--targets must be one of {', '.join(TARGET_MODES)}, got "
                          f"'{cfg.targets}'")
@@ -763,6 +775,9 @@ def train(
         except LTLSyntaxError as exc:
             raise InputError(f"--preview-formula: {exc}") from None
     inputs = dict(inputs or {"dataset_hash": data.base.content_hash})
+    if config.option_dims is not None and max(config.option_dims) >= data.base.obs_dim:
+        raise InputError(f"--option-dims {','.join(map(str, config.option_dims))}: the "
+                         f"dataset's obs has {data.base.obs_dim} dims (0..{data.base.obs_dim - 1})")
 
     with distributed(device) as dd:
         set_threads(threads)

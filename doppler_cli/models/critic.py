@@ -26,6 +26,13 @@ critic), so the critic sees exactly what the sampler produces and the target smo
   exploration noise, which the critic would otherwise have to learn to ignore. With
   ``option_actions=True`` the actions of steps 0..k-1 are appended (the paper's
   ``o = (a_t, s_{t+1})``).
+  ``option_dims`` keeps only some obs dims of the option's rows (the state keeps all): on
+  PushT the agent's path (dims 0, 1), which is what the tracking controller executes and what
+  the labels depend on. The option model's imagined block motion is not a prediction the
+  critic can trust there: the candidates that really pushed most imagined no gain at all
+  (``bench/decisions.py --push-rule oracle``), so a critic that reads it ranks by fiction,
+  where one that reads the agent's path from the real block pose in ``s`` has to learn the
+  push from the data's real windows.
 * **formula** ``φ``: the root embedding of its graph (32 dims).
 
 The first layer is split into state / option / formula parts (the same function as one
@@ -93,10 +100,19 @@ class CriticConfig:
     gnn_layers: int = 8
     option_actions: bool = False
     shared_encoder: bool = True
+    # The obs dims of the option's rows the critic sees (None: all of them).
+    option_dims: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.option_dims is not None:
+            dims = tuple(int(d) for d in self.option_dims)
+            object.__setattr__(self, "option_dims", dims)
+            if not dims or len(set(dims)) != len(dims) or not all(
+                    0 <= d < self.obs_dim for d in dims):
+                raise ValueError(f"option_dims must be distinct obs dims in [0, "
+                                 f"{self.obs_dim}), got {list(dims)}")
         if self.obs_dim < 1 or self.act_dim < 0:
             raise ValueError(f"bad obs_dim/act_dim {self.obs_dim}/{self.act_dim}")
         if self.horizon < 2:
@@ -123,13 +139,18 @@ class CriticConfig:
 
     @property
     def option_dim(self) -> int:
-        per_step = self.obs_dim + (self.act_dim if self.option_actions else 0)
+        seen = self.obs_dim if self.option_dims is None else len(self.option_dims)
+        per_step = seen + (self.act_dim if self.option_actions else 0)
         return self.k * per_step
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["propositions"] = list(self.propositions)
         d["hidden"] = list(self.hidden)
+        if self.option_dims is None:
+            del d["option_dims"]  # checkpoints from before the field rebuild as they were
+        else:
+            d["option_dims"] = list(self.option_dims)
         return d
 
     @classmethod
@@ -196,12 +217,15 @@ class TwinCritic(nn.Module):
 
     def option_features(self, traj_n: Tensor) -> Tensor:
         """Normalized option trajectories (..., H, D) -> (..., option_dim): obs of steps
-        1..k flattened (plus actions of steps 0..k-1 with ``option_actions``)."""
+        1..k flattened, only ``option_dims`` of them where set (plus actions of steps 0..k-1
+        with ``option_actions``)."""
         cfg = self.config
         if traj_n.shape[-2:] != (cfg.horizon, cfg.transition_dim):
             raise ValueError(f"options must be (..., {cfg.horizon}, {cfg.transition_dim}), got "
                              f"{tuple(traj_n.shape)}")
         obs = traj_n[..., 1:, cfg.act_dim:]
+        if cfg.option_dims is not None:
+            obs = obs[..., list(cfg.option_dims)]
         lead = traj_n.shape[:-2]
         if not cfg.option_actions:
             return obs.reshape(*lead, -1)

@@ -355,3 +355,18 @@ def test_pusht_critic_prefers_pushing_toward_the_goal(tmp_path):
     for formula in ("true", "F p0"):  # after the formula is satisfied, and before
         q = score(loaded.critic, starts, formula, options)
         assert (q.argmax(dim=1) == 0).all(), (formula, q)
+
+
+def test_option_dims_reach_the_critic_and_bad_ones_are_refused():
+    from doppler_cli.errors import InputError
+    from doppler_cli.learn.train_critic import resolve_config
+
+    cfg = resolve_config("tiny", {"option_dims": [0, 1]})
+    assert cfg.option_dims == (0, 1) and cfg.to_dict()["option_dims"] == [0, 1]
+    critic = cfg.critic_config(obs_dim=5, act_dim=2, horizon=4, propositions=["p0"])
+    assert critic.option_dims == (0, 1) and critic.option_dim == 3 * 2
+    # the default sees every obs dim, and its settings are what they were before the field
+    assert "option_dims" not in resolve_config("tiny").to_dict()
+    for bad in ([], [0, 0], [-1]):
+        with pytest.raises(InputError, match="--option-dims"):
+            resolve_config("tiny", {"option_dims": bad})

@@ -57,6 +57,29 @@ def test_option_features_take_obs_of_steps_1_to_k():
     torch.testing.assert_close(with_act[:, 20:], traj[:, :-1, :2].reshape(1, -1))
 
 
+def test_option_dims_keep_only_those_obs_dims_of_the_rows():
+    torch.manual_seed(0)
+    cfg = CriticConfig(obs_dim=4, act_dim=2, horizon=6, propositions=PROPS, hidden=(32, 32),
+                       option_dims=(0, 1))
+    critic = TwinCritic(cfg, LimitsNormalizer(np.full(6, -1, np.float32),
+                                              np.full(6, 1, np.float32)))
+    assert cfg.option_dim == 5 * 2 and cfg.state_dim == 4
+    traj = torch.arange(6 * 6, dtype=torch.float32).view(1, 6, 6)
+    torch.testing.assert_close(critic.option_features(traj), traj[:, 1:, 2:4].reshape(1, -1))
+    # what the critic does not see cannot change its value: the rows' other obs dims
+    opts = _options(2, 3)
+    moved = opts.clone()
+    moved[..., 1:, 4:] += 0.5
+    states = opts[:, 0, 0, 2:]
+    torch.testing.assert_close(score(critic, states, "~p0 U p1", opts),
+                               score(critic, states, "~p0 U p1", moved))
+    assert CriticConfig.from_dict(cfg.to_dict()) == cfg
+    assert "option_dims" not in _critic().config.to_dict()  # older checkpoints unchanged
+    for bad in ((), (0, 0), (4,), (-1,)):
+        with pytest.raises(ValueError):
+            CriticConfig(obs_dim=4, act_dim=2, horizon=6, propositions=PROPS, option_dims=bad)
+
+
 def test_score_over_m_options_equals_one_by_one_and_modes():
     critic = _critic()
     states = _options(3)[:, 0, 2:]
