@@ -31,8 +31,11 @@ critic's choice among the same M options could push, which splits the push's sho
 between the option model (what its options can deliver) and the critic (which one it picks).
 
 ``--select`` overrides the records' ``settings.select`` (the plan's ``--option-select``) so one
-plan stream measures both rules. A chunk's float sums depend on its rows, so a subset's
-episodes can differ from the same records in a full rollout; compare rules on one subset.
+plan stream measures both rules; ``--m``, ``--zeta`` and ``--value`` override
+``settings.m``, ``settings.zeta`` and ``settings.value`` (the plan's ``--m``, ``--zeta`` and
+``--critic-value``) the same way. A chunk's float
+sums depend on its rows, so a subset's episodes can differ from the same records in a full
+rollout; compare rules on one subset.
 
     .venv/bin/python bench/decisions.py runs/pusht-phts-prog/seed-0/plans-doppler.jsonl \\
         --records 300:360 --select critic
@@ -155,6 +158,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="under φ = true: the planner's choice, the candidate whose "
                          "imagined rows end with the highest task reward, or the one whose "
                          "rows tracked in the simulator do (a bound, not a planner)")
+    ap.add_argument("--m", type=int, default=None,
+                    help="options per decision (default: the records' settings.m)")
+    ap.add_argument("--zeta", type=float, default=None,
+                    help="diversity guidance scale (default: the records' settings.zeta)")
+    ap.add_argument("--value", choices=("q1", "min", "mean"), default=None,
+                    help="the critic value that ranks options (default: the records' own)")
     ap.add_argument("--models", default=None, help="models folder (default: the records')")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args(argv)
@@ -169,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
                               batch=len(records), perturb=None, control_noise=0.0,
                               episode_limit=env.max_episode_steps)
     settings = dict(setup.settings)
+    if args.m is not None:
+        settings["m"] = args.m
+    if args.value is not None:
+        settings["value"] = args.value
+    if args.zeta is not None:
+        settings["zeta"] = args.zeta
     select = args.select or str(settings.get("select", "critic"))
     # with --push-rule imagined the wrapper makes the whole choice (the progress ranking
     # included), so the planner must not re-rank
@@ -196,7 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
                                 mode="rollout", make_env=make_env, act_dim=env.act_dim))
     out: dict[str, Any] = {"plans": str(args.plans), "records": [lo, hi], "select": select,
-                           "push_rule": args.push_rule,
+                           "push_rule": args.push_rule, "m": settings.get("m"),
+                           "zeta": settings.get("zeta"), "value": settings.get("value", "q1"),
                            "episodes": len(results),
                            "satisfied": sum(r.verdict == "satisfied" for r in results)}
     rewards = [None if reward is None else np.asarray(reward(r.obs)) for r in results]
