@@ -20,9 +20,10 @@
 #     POLICY_HORIZON                         horizon of RUN/policy.pt (diffusion-policy)
 #     DIFFUSION_FLAGS CRITIC_FLAGS REGRESSOR_FLAGS PLAN_FLAGS ROLLOUT_FLAGS PERTURB_FLAGS
 #                                            extra flags of those stages (word-split; the
-#                                            option models' come before --diffusion-steps and
-#                                            --critic-steps, so a table's --steps is a default:
-#                                            pl_role_flags)
+#                                            trained models' come before --diffusion-steps and
+#                                            --critic-steps, DIFFUSION_FLAGS' for the option
+#                                            model and the policy alike, so a table's --steps is
+#                                            a default: pl_role_flags)
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
 #   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/ENV/PRESET,
@@ -118,10 +119,12 @@ pl_lookup() {
 # pl_value TABLE: TABLE's value for the current env and preset.
 pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
 # pl_role_flags ROLE DIFFUSION_STEPS CRITIC_STEPS: set PL_FLAGS to ROLE's preset-table flags and
-# --steps (from the given step counts; empty: none) in the order the tables document: an
-# option model's (and the regressor's) table first, so a table's --steps is a default the
-# step counts override; the long-horizon models' after them, so PLAN_MODEL_FLAGS' schedule
-# wins. The local pipeline and the cluster's train job both build their commands with it.
+# --steps (from the given step counts; empty: none) in the order the tables document: the
+# DIFFUSION_FLAGS models' (the option model and Diffusion Policy's policy, which share that
+# table), the critic's and the regressor's table first, so a table's --steps is a default the
+# step counts override; the long-horizon plan model's after them, so PLAN_MODEL_FLAGS'
+# schedule wins. The local pipeline and the cluster's train job both build their commands
+# with it.
 pl_role_flags() {
   local role=$1 steps=() table extra
   case "$role" in
@@ -139,7 +142,7 @@ pl_role_flags() {
   fi
   read -ra extra <<< "$(pl_value "$table")"
   case "$role" in
-    plan|policy) PL_FLAGS=("${steps[@]}" "${extra[@]}") ;;
+    plan) PL_FLAGS=("${steps[@]}" "${extra[@]}") ;;
     *) PL_FLAGS=("${extra[@]}" "${steps[@]}") ;;
   esac
 }

@@ -82,7 +82,7 @@ def test_the_steps_flags_override_the_tables(tmp_path):
 def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
     """train.sbatch for one seed (no SLURM: the array index given by hand) on a root whose
     quadruped.sh is the wrapper: a table's --steps is a default that DIFFUSION_STEPS /
-    CRITIC_STEPS override, and the long-horizon plan model gets PLAN_MODEL_FLAGS (the real
+    CRITIC_STEPS override (for the option model, the critic and Diffusion Policy's policy), and the long-horizon plan model gets PLAN_MODEL_FLAGS (the real
     table: --batch-size 64 --steps 3000) after DIFFUSION_STEPS, as stages/lib/pipeline.sh
     passes them."""
     exe, log = fake_doppler(tmp_path)
@@ -96,15 +96,17 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
         cfg = out / "cluster.env"
         settings = {"DOPPLER_ROOT": root, "DOPPLER": exe, "DOMAIN": "quadruped",
                     "ENV": "quadruped-office", "PRESET": "small", "OUT": out, "SEEDS": "0",
-                    "NEEDED": "diffusion critic plan", "DIFFUSION_STEPS": steps,
+                    "NEEDED": "diffusion critic plan policy", "DIFFUSION_STEPS": steps,
                     "CRITIC_STEPS": steps, "NPROC": "1", "DEVICE": "cpu", "THREADS": "1"}
         cfg.write_text("".join(f"{k}={shlex.quote(str(v))}\n" for k, v in settings.items()))
         env = {**os.environ, "CLUSTER_CONFIG": str(cfg), "DOPPLER_ROOT": str(root),
                "FAKE_LOG": str(log), "SLURM_ARRAY_TASK_ID": "0"}
         r = run(["bash", ROOT / "stages" / "cluster" / "train.sbatch"], env=env)
         assert r.code == 0, r.err
-        option, plan = commands(log, "train-diffusion")[-2:]
+        option, plan, policy = commands(log, "train-diffusion")[-3:]
         assert last_value(option, "--steps") == want_d
+        # Diffusion Policy's model shares DIFFUSION_FLAGS, and DIFFUSION_STEPS beats it too
+        assert "--horizon" in policy and last_value(policy, "--steps") == want_d
         assert last_value(commands(log, "train-critic")[-1], "--steps") == want_c
         assert "--horizon" in plan and last_value(plan, "--steps") == "3000"
         assert last_value(plan, "--batch-size") == "64"
