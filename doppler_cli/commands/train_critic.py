@@ -61,8 +61,8 @@ from doppler_cli.commands._training import (
               help="Also feed the option's actions to the critic (default: states only).")
 @click.option("--option-dims", type=str, default=None,
               help="Comma-separated obs dims of the option's rows the critic sees, e.g. 0,1 "
-                   "(PushT: the agent's path, not the imagined block); default: all. The "
-                   "state input keeps every dim.")
+                   "(PushT: the agent's path, not the imagined block); default: all, as the "
+                   "stages train. The state input keeps every dim.")
 @click.option("--shared-encoder/--separate-encoders", default=None,
               help="One R-GCN formula encoder for both value heads (default) or one each.")
 @click.option("--bank-states", type=int, default=None,

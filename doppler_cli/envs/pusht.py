@@ -341,11 +341,12 @@ class PushTEnv(Env):
         this control step, from the agent position in ``obs`` and the env's own agent velocity
         (obs has none: call it on the env whose state ``obs`` is), clipped to the workspace.
 
-        Asking for the planned position itself, as this did until now, moves the agent only 30 %
-        of the way from rest (:data:`PD_STEP`): the executed agent lagged its plan, and the push
-        it delivered was a fifth of the push the option imagined (BENCHMARKS.md, Table II). The
-        collected data's actions lead the agent in just this way, so the target is what the
-        data would have done to reach the planned row; the kinematic agent makes it exact."""
+        Asking for the planned position itself, as this did until a4dcf06, moves the agent only
+        30 % of the way from rest (:data:`PD_STEP`): the executed agent lagged its plan, and the
+        push it delivered was a fifth of the push the option imagined (BENCHMARKS.md, Table
+        II). The collected data's actions lead the agent in just this way, so the target is
+        what the data would have done to reach the planned row; the kinematic agent makes it
+        exact."""
         goal = np.asarray(target, dtype=np.float64).reshape(-1)[:2]
         p0 = np.asarray(obs, dtype=np.float64).reshape(-1)[:2]
         v0 = self._state[2:4]

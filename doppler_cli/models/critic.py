@@ -30,9 +30,10 @@ critic), so the critic sees exactly what the sampler produces and the target smo
   PushT the agent's path (dims 0, 1), which is what the tracking controller executes and what
   the labels depend on. The option model's imagined block motion is not a prediction the
   critic can trust there: the candidates that really pushed most imagined no gain at all
-  (``bench/decisions.py --push-rule oracle``), so a critic that reads it ranks by fiction,
-  where one that reads the agent's path from the real block pose in ``s`` has to learn the
-  push from the data's real windows.
+  (``bench/decisions.py --push-rule oracle``). A critic that reads the agent's path from the
+  real block pose in ``s`` must learn the push from the data's real windows instead; at the
+  small preset it pushed less than the one that reads the full rows (score 0.305 against
+  0.355 and 0.335 on two seeds; BENCHMARKS.md, Table II), so ``stages/pusht.sh`` keeps all.
 * **formula** ``φ``: the root embedding of its graph (32 dims).
 
 The first layer is split into state / option / formula parts (the same function as one

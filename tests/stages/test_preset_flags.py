@@ -82,9 +82,9 @@ def test_the_steps_flags_override_the_tables(tmp_path):
 def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
     """train.sbatch for one seed (no SLURM: the array index given by hand) on a root whose
     quadruped.sh is the wrapper: a table's --steps is a default that DIFFUSION_STEPS /
-    CRITIC_STEPS override (for the option model, the critic and Diffusion Policy's policy), and the long-horizon plan model gets PLAN_MODEL_FLAGS (the real
-    table: --batch-size 64 --steps 3000) after DIFFUSION_STEPS, as stages/lib/pipeline.sh
-    passes them."""
+    CRITIC_STEPS override (for the option model, the critic and Diffusion Policy's policy),
+    and the long-horizon plan model gets PLAN_MODEL_FLAGS (the real table: --batch-size 64
+    --steps 3000) after DIFFUSION_STEPS, as stages/lib/pipeline.sh passes them."""
     exe, log = fake_doppler(tmp_path)
     root = tmp_path / "root"
     (root / "stages").mkdir(parents=True)
