@@ -27,6 +27,9 @@ def tracking_error(path: str, rows: int = 3000, every: int = 3) -> dict[str, flo
     """Mean data step, mean one-step tracking error and the replay error of the data's action,
     over every ``every``-th transition of the first ``rows`` rows (episode ends skipped)."""
     with open_dataset(path) as ds:
+        if "data/sim_state" not in ds:
+            raise SystemExit(f"{path}: no data/sim_state to replay from (a collected dataset "
+                             "has one)")
         env_id = str(ds.attrs["env_id"])
         obs = np.asarray(ds["data/obs"][:rows], dtype=np.float64)
         sim = np.asarray(ds["data/sim_state"][:rows], dtype=np.float64)
