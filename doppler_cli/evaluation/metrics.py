@@ -83,16 +83,19 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
     return f"{method} ({', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in sorted(diff.items()))})"  # noqa: E501
 
 
-# Settings that change how the planner chooses among the method's own candidates, not what the
-# method proposes (plan --option-select): a stage may deploy them (stages/pusht.sh does), and
-# its rows still stand beside the paper's figures of the method.
-SELECTION_SETTINGS = ("select",)
+# Settings a stage may deploy while its rows still stand beside the paper's figures of the
+# method (the label still names them): how the planner chooses among the method's own
+# candidates (plan --option-select; stages/pusht.sh and the office stage do), and ζ, the
+# diversity guidance scale of Algorithm 2, which the paper gives only as a schedule {ζ_i}
+# without values (plan --zeta; the office stage deploys 0.5). M stays a variant: the paper
+# compares its methods at one M.
+DEPLOYABLE_SETTINGS = ("select", "zeta")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:
     """Whether results of ``method`` with ``settings`` get the paper's figures beside them: the
-    method at its deployment settings, up to :data:`SELECTION_SETTINGS`."""
-    kept = {k: v for k, v in settings.items() if k not in SELECTION_SETTINGS}
+    method at its deployment settings, up to :data:`DEPLOYABLE_SETTINGS`."""
+    kept = {k: v for k, v in settings.items() if k not in DEPLOYABLE_SETTINGS}
     return method_label(method, kept) == method
 
 

@@ -355,17 +355,21 @@ def test_table_two_rows_method_by_ltl_set_with_score(tmp_path):
 
 def test_a_deployed_selection_rule_keeps_the_papers_figures_and_other_variants_do_not(tmp_path):
     # stages/pusht.sh plans doppler with --option-select progress: still DOPPLER's proposals
-    # and critic, so Table II puts the paper's DOPPLER pair beside it; M = 8 is a variant.
+    # and critic, so Table II puts the paper's DOPPLER pair beside it; so does another ζ (the
+    # paper gives Algorithm 2's scale no value); M = 8 is a variant.
     eps = [("a:1#0", "train", S, "true", 10, S, "true", 9)]
     prog = {"m": 4, "zeta": 1.0, "select": "progress"}
     paths = [_fake_env_results(tmp_path / "p.zarr", "pusht", "doppler", 0, eps, [0.5],
                                settings=prog),
              _fake_env_results(tmp_path / "m8.zarr", "pusht", "doppler", 0, eps, [0.5],
-                               settings={**prog, "m": 8})]
+                               settings={**prog, "m": 8}),
+             _fake_env_results(tmp_path / "z.zarr", "pusht", "doppler", 0, eps, [0.5],
+                               settings={**prog, "zeta": 0.5})]
     report = build_report(group_metrics(load_results(paths)), paper=True)
     (t2,) = [t for t in report.tables if "Table II layout" in t.title]
     rows = {r[0]: r for r in t2.rows}
     assert rows["doppler (select=progress)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
+    assert rows["doppler (select=progress, zeta=0.5)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
     assert rows["doppler (m=8, select=progress)"][4:] == ["-", "-"]
 
 
