@@ -47,13 +47,15 @@ declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # 56.7 to 81.7 (3 seeds; every argmax-Q rollout that went false ended in the door;
 # BENCHMARKS.md, Table III). The lab keeps
 # Algorithm 1's argmax Q: on the one lab seed measured the rule changed nothing.
-# DOPPLER's office options are drawn with half the diversity guidance (plan --zeta 0.5, the
-# default 1): on the same models it took the office task from 83.3 to 93.3 % (perturbed
+# DOPPLER's options are drawn with half the diversity guidance in both rooms (plan --zeta 0.5,
+# the default 1): on the same models it took the office task from 83.3 to 93.3 % (perturbed
 # 81.7 -> 83.3, control noise 88.3 -> 91.7), and on 20 other seeded starts per seed from
-# 81.7 to 96.7 % (3 seeds; BENCHMARKS.md, Table III); zeta 2 gave 63.3, zeta 0 83.3.
+# 81.7 to 96.7 % (zeta 2 gave 63.3, zeta 0 83.3); the lab from 98.3 / 96.7 / 100 to 100 /
+# 100 / 98.3 (3 seeds; BENCHMARKS.md, Table III).
 OFFICE_SELECT="--option-select progress"
 declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="$OFFICE_SELECT --zeta 0.5"
-                               [doppler-iid/quadruped-office]="$OFFICE_SELECT")
+                               [doppler-iid/quadruped-office]="$OFFICE_SELECT"
+                               [doppler/quadruped-lab]="--zeta 0.5")
 declare -gA PAPER_TASK=(
   [quadruped-lab]="~table U (screen & (~kitchen U door))"
   [quadruped-office]="~door U (corridor & (~table U seat))"

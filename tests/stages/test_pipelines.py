@@ -74,9 +74,9 @@ def test_every_domain_makes_its_artifacts(smoke):
             select = {p["settings"].get("select", "critic") for p in records}
             by_progress = env_id in ("pusht", "quadruped-office")
             assert select == ({"progress"} if by_progress else {"critic"}), env_id
-            # the office draws DOPPLER's options with half the diversity guidance
+            # the quadruped draws DOPPLER's options with half the diversity guidance
             zeta = {p["settings"]["zeta"] for p in records}
-            assert zeta == ({0.5} if env_id == "quadruped-office" else {1.0}), env_id
+            assert zeta == ({0.5} if domain == "quadruped" else {1.0}), env_id
             nominal = results_of(seed / "rollout-doppler.zarr")
             assert not (seed / "rollout-doppler-perturb.zarr").exists()  # --no-perturb
             assert nominal["attrs"]["env_id"] == env_id
