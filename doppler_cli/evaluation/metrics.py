@@ -87,7 +87,7 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # method (the label still names them): how the planner chooses among the method's own
 # candidates (plan --option-select; stages/pusht.sh and the office stage do), and ζ, the
 # diversity guidance scale of Algorithm 2, which the paper gives only as a schedule {ζ_i}
-# without values (plan --zeta; the office stage deploys 0.5). M stays a variant: the paper
+# without values (plan --zeta; the quadruped stage deploys 0.5). M stays a variant: the paper
 # compares its methods at one M.
 DEPLOYABLE_SETTINGS = ("select", "zeta")
 
