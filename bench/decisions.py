@@ -33,9 +33,8 @@ between the option model (what its options can deliver) and the critic (which on
 ``--select`` overrides the records' ``settings.select`` (the plan's ``--option-select``) so one
 plan stream measures both rules; ``--m``, ``--zeta`` and ``--value`` override
 ``settings.m``, ``settings.zeta`` and ``settings.value`` (the plan's ``--m``, ``--zeta`` and
-``--critic-value``) the same way. A chunk's float
-sums depend on its rows, so a subset's episodes can differ from the same records in a full
-rollout; compare rules on one subset.
+``--critic-value``) the same way. A chunk's float sums depend on its rows, so a subset's
+episodes can differ from the same records in a full rollout; compare rules on one subset.
 
     .venv/bin/python bench/decisions.py runs/pusht-phts-prog/seed-0/plans-doppler.jsonl \\
         --records 300:360 --select critic
@@ -57,6 +56,7 @@ from doppler_cli.artifacts import read_jsonl
 from doppler_cli.envs.registry import make
 from doppler_cli.learn.transitions import env_task_reward
 from doppler_cli.ltl import TRUE, assignments_for
+from doppler_cli.models.critic import SCORE_MODES
 from doppler_cli.planning.methods import Decision, Method
 from doppler_cli.planning.planner import EpisodeSpec, run_episodes, sampling_seed
 from doppler_cli.planning.records import parse_record
@@ -75,12 +75,12 @@ class Recording(Method):
 
     def __init__(self, inner: Method, owner: dict[int, str], steps: int, act_dim: int,
                  label: Any, sigma: Any, alphabet: Any, select: str, reward: Any = None,
-                 push_rule: str = "planner", envs: Any = None) -> None:
+                 push_rule: str = "planner", env_of: Any = None) -> None:
         self.inner, self.owner, self.steps, self.act_dim = inner, owner, steps, act_dim
         self.label, self.sigma, self.alphabet, self.select = label, sigma, alphabet, select
         self.reward, self.push_rule = reward, push_rule
         # push_rule oracle: episode key -> its simulator (the planner's env of that episode)
-        self.envs = envs
+        self.env_of = env_of
         self.name, self.requires = inner.name, inner.requires
         self.open_loop, self.execution = inner.open_loop, inner.execution
         self.log: dict[str, list[dict[str, Any]]] = {}
@@ -111,7 +111,7 @@ class Recording(Method):
             if self.push_rule == "oracle":
                 for j, (phi, gen) in enumerate(zip(formulas, generators, strict=True)):
                     if phi == TRUE:
-                        real = self._tracked_reward(self.envs[self.owner[gen.initial_seed()]],
+                        real = self._tracked_reward(self.env_of(self.owner[gen.initial_seed()]),
                                                     states[j], d.candidates[j])
                         pick[j] = int(np.argmax(real))
         for j, gen in enumerate(generators):
@@ -137,17 +137,6 @@ class Recording(Method):
         return np.asarray(out)
 
 
-class _EnvsByKey:
-    """Episode key -> the env the planner built for it (they are built before the first
-    decision, one per episode in the order of the specs)."""
-
-    def __init__(self, envs: list[Any], keys: list[str]) -> None:
-        self.envs, self.index = envs, {k: i for i, k in enumerate(keys)}
-
-    def __getitem__(self, key: str) -> Any:
-        return self.envs[self.index[key]]
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("plans", type=Path, help="plan stream (doppler.plan/1 JSONL)")
@@ -162,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="options per decision (default: the records' settings.m)")
     ap.add_argument("--zeta", type=float, default=None,
                     help="diversity guidance scale (default: the records' settings.zeta)")
-    ap.add_argument("--value", choices=("q1", "min", "mean"), default=None,
+    ap.add_argument("--value", choices=SCORE_MODES, default=None,
                     help="the critic value that ranks options (default: the records' own)")
     ap.add_argument("--models", default=None, help="models folder (default: the records')")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -205,9 +194,9 @@ def main(argv: list[str] | None = None) -> int:
         built.append(make(records[0].env))
         return built[-1]
 
-    by_key = _EnvsByKey(built, [s.key for s in specs])
+    index = {s.key: i for i, s in enumerate(specs)}  # built before the first decision
     method = Recording(setup.method, owner, steps, env.act_dim, env.label, sigma, alphabet,
-                       select, reward, args.push_rule, by_key)
+                       select, reward, args.push_rule, lambda key: built[index[key]])
     results = list(run_episodes(specs, method=method, models=setup.models, config=setup.config,
                                 mode="rollout", make_env=make_env, act_dim=env.act_dim))
     out: dict[str, Any] = {"plans": str(args.plans), "records": [lo, hi], "select": select,

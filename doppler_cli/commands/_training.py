@@ -88,12 +88,9 @@ def parse_dims(value: str | None, flag: str, example: str) -> tuple[int, ...] | 
 def parse_sizes(value: str | None, flag: str, example: str) -> tuple[int, ...] | None:
     """A comma-separated list of positive integers (``"1,2,4"``), None when not given;
     InputError naming ``flag`` and an ``example`` otherwise."""
-    if value is None:
+    sizes = parse_dims(value, flag, example)
+    if sizes is None:
         return None
-    try:
-        sizes = tuple(int(v) for v in value.replace(" ", "").split(",") if v)
-    except ValueError:
-        raise InputError(f"{flag}: expected integers like {example}, got '{value}'") from None
     if not sizes or any(s < 1 for s in sizes):
         raise InputError(f"{flag}: expected positive integers like {example}, got '{value}'")
     return sizes
