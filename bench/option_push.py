@@ -19,6 +19,9 @@ window ahead inside its episode, it compares, over the option's k = H - 1 steps:
 - with ``--critic``, ``by_critic``: the real gain of the option the critic ranks first under
   φ = ``true`` (Q1, what the planner's argmax takes there), and ``critic_real_corr``, Q's
   correlation with the real gain within each start's M options (the ranking that matters);
+- ``speed`` and ``jerk``: the mean step length of the options' imagined agent path and the
+  mean length of its second difference, beside the data windows' (``data_speed``,
+  ``data_jerk``): how fast and how smoothly the options move, which tracking follows exactly;
 - ``moved``: the share of windows in which the block moved at all (real), beside the data's.
 
 Options are drawn i.i.d. (``--zeta 0``) or diversity-guided (Algorithm 2, ``--zeta Z``),
@@ -51,6 +54,17 @@ def window_starts(ends: np.ndarray, n_rows: int, k: int, every: int) -> np.ndarr
     i = np.arange(0, n_rows, every)
     episode_end = ends[np.searchsorted(ends, i, side="right")]  # exclusive end of i's episode
     return i[i + k < episode_end]
+
+
+def path_speed(rows: np.ndarray) -> float:
+    """Mean agent step length of obs rows (..., H, obs_dim)."""
+    return float(np.linalg.norm(np.diff(rows[..., :2], axis=-2), axis=-1).mean())
+
+
+def path_jerk(rows: np.ndarray) -> float:
+    """Mean length of the agent path's second difference (how much each step turns or
+    changes speed)."""
+    return float(np.linalg.norm(np.diff(rows[..., :2], 2, axis=-2), axis=-1).mean())
 
 
 def within_start_corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -104,6 +118,7 @@ def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, eve
             real[b, j], moved[b, j] = execute(i, imagined_rows[b, j])
     data_tracked = np.array([execute(i, obs[i:i + k + 1])[0] for i in rows])
     env.close()
+    data_rows = np.stack([obs[i:i + k + 1] for i in rows])
     data_gain = reward(obs[rows + k]) - reward(obs[rows])
     data_moved = np.abs(obs[rows + k][:, BLOCK] - obs[rows][:, BLOCK]).max(axis=1) > 1e-3
     imagined = reward(imagined_rows[:, :, -1]) - reward(imagined_rows[:, :, 0])
@@ -124,6 +139,8 @@ def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, eve
         "by_imagined": round(float(real[np.arange(len(rows)), pick].mean()), 5),
         "imagined_gain": round(float(imagined.mean()), 5),
         "imagined_real_corr": round(float(np.corrcoef(imagined.ravel(), real.ravel())[0, 1]), 3),
+        "speed": round(path_speed(imagined_rows), 3), "data_speed": round(path_speed(data_rows), 3),
+        "jerk": round(path_jerk(imagined_rows), 3), "data_jerk": round(path_jerk(data_rows), 3),
         "imagined_real_corr_within": round(within_start_corr(imagined, real), 3),
         "moved": round(float(moved.mean()), 3), "data_moved": round(float(data_moved.mean()), 3),
         **out,
