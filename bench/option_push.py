@@ -35,12 +35,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 import torch
 
 from doppler_cli.artifacts import open_dataset
 from doppler_cli.envs.registry import make
+from doppler_cli.errors import InputError
 from doppler_cli.learn.transitions import env_task_reward
 from doppler_cli.models.checkpoint import load_diffusion
 from doppler_cli.models.critic import load_critic, score
@@ -78,21 +80,25 @@ def within_start_corr(a: np.ndarray, b: np.ndarray) -> float:
 def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, every: int,
                 seed: int, critic: str | None = None) -> dict[str, object]:
     """The comparison above, on the first ``starts`` window starts of ``data``."""
-    loaded = load_diffusion(diffusion)
-    model = loaded.model.eval()
-    cfg = model.config
-    k = cfg.horizon - 1
     with open_dataset(data) as ds:
         env_id = str(ds.attrs["env_id"])
+        reward = env_task_reward(env_id)
+        if reward is None:
+            raise SystemExit(f"{data}: env {env_id} has no task reward to measure a push by")
+        if "data/sim_state" not in ds:
+            raise SystemExit(f"{data}: no data/sim_state to start the options from (a "
+                             "collected dataset has one)")
+        # the checkpoint must be this env's (exit 2 with its path otherwise)
+        model = load_diffusion(diffusion, env_id=env_id).model.eval()
+        cfg = model.config
+        k = cfg.horizon - 1
         ends = np.asarray(ds["meta/episode_ends"], dtype=np.int64)
-        n = int(ends[-1])
-        rows = window_starts(ends, n, k, every)[:starts]
+        rows = window_starts(ends, int(ends[-1]), k, every)[:starts]
+        if len(rows) == 0:
+            raise SystemExit(f"{data}: no episode is longer than an option ({k} steps)")
         need = int(rows[-1]) + k + 1
         obs = np.asarray(ds["data/obs"][:need], dtype=np.float64)
         sim = np.asarray(ds["data/sim_state"][:need], dtype=np.float64)
-    reward = env_task_reward(env_id)
-    if reward is None:
-        raise SystemExit(f"{data}: env {env_id} has no task reward to measure a push by")
     gen = torch.Generator().manual_seed(seed)
     start = torch.as_tensor(obs[rows], dtype=torch.float32)
     if zeta > 0:
@@ -125,7 +131,8 @@ def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, eve
     pick = imagined.argmax(axis=1)
     out: dict[str, object] = {}
     if critic is not None:
-        q = score(load_critic(critic).critic, start, "true", trajs.detach()).detach().numpy()
+        q = score(load_critic(critic, env_id=env_id).critic, start, "true",
+                  trajs.detach()).detach().numpy()
         out = {"critic": critic,
                "by_critic": round(float(real[np.arange(len(rows)), q.argmax(axis=1)].mean()), 5),
                "critic_real_corr": round(within_start_corr(q, real), 3)}
@@ -161,8 +168,13 @@ def main(argv: list[str] | None = None) -> int:
                     "φ = true to measure beside the others")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    print(json.dumps(option_push(args.data, args.diffusion, args.starts, args.m, args.zeta,
-                                 args.every, args.seed, args.critic)))
+    try:
+        result = option_push(args.data, args.diffusion, args.starts, args.m, args.zeta,
+                             args.every, args.seed, args.critic)
+    except InputError as exc:  # a checkpoint of another env or shape: one line, exit 2
+        print(f"option_push.py: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
     return 0
 
 
