@@ -44,18 +44,12 @@ from doppler_cli.artifacts import open_dataset
 from doppler_cli.envs.registry import make
 from doppler_cli.errors import InputError
 from doppler_cli.learn.transitions import env_task_reward
+from doppler_cli.learn.windows import window_starts
 from doppler_cli.models.checkpoint import load_diffusion
 from doppler_cli.models.critic import load_critic, score
 from doppler_cli.models.sampling import sample_diverse, sample_iid
 
 BLOCK = slice(2, 5)  # PushT obs: agent xy, block xy, block angle
-
-
-def window_starts(ends: np.ndarray, n_rows: int, k: int, every: int) -> np.ndarray:
-    """Rows i (every ``every``-th) whose episode runs on to at least row i + k."""
-    i = np.arange(0, n_rows, every)
-    episode_end = ends[np.searchsorted(ends, i, side="right")]  # exclusive end of i's episode
-    return i[i + k < episode_end]
 
 
 def path_speed(rows: np.ndarray) -> float:
@@ -93,7 +87,8 @@ def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, eve
         cfg = model.config
         k = cfg.horizon - 1
         ends = np.asarray(ds["meta/episode_ends"], dtype=np.int64)
-        rows = window_starts(ends, int(ends[-1]), k, every)[:starts]
+        rows = window_starts(ends, cfg.horizon)  # every option-long window of one episode
+        rows = rows[rows % every == 0][:starts]
         if len(rows) == 0:
             raise SystemExit(f"{data}: no episode is longer than an option ({k} steps)")
         need = int(rows[-1]) + k + 1
@@ -107,27 +102,32 @@ def option_push(data: str, diffusion: str, starts: int, m: int, zeta: float, eve
         with torch.no_grad():
             trajs = sample_iid(model, start, m, generator=gen)
     imagined_rows = trajs.detach().numpy()[..., cfg.act_dim:].astype(np.float64)  # (B, M, H, obs)
+    data_rows = np.stack([obs[i:i + k + 1] for i in rows])  # (B, H, obs)
     env = make(env_id)
     env.reset(seed=0)
 
-    def execute(i: int, path: np.ndarray) -> tuple[float, bool]:
-        o = env.set_sim_state(sim[i])
-        first = o.copy()
+    def executed(i: int, path: np.ndarray) -> np.ndarray:
+        """The obs (2, obs_dim) at row i's sim state and after tracking ``path``'s rows 1..k
+        from it."""
+        first = o = env.set_sim_state(sim[i])
         for t in range(1, cfg.horizon):
             o = env.step(env.track(o, path[t]))[0]
-        return float(reward(o) - reward(first)), bool(np.abs(o[BLOCK] - first[BLOCK]).max() > 1e-3)
+        return np.stack([first, o])
 
-    real = np.zeros((len(rows), m))
-    moved = np.zeros((len(rows), m), dtype=bool)
-    for b, i in enumerate(rows):
-        for j in range(m):
-            real[b, j], moved[b, j] = execute(i, imagined_rows[b, j])
-    data_tracked = np.array([execute(i, obs[i:i + k + 1])[0] for i in rows])
+    ran = np.array([[executed(i, imagined_rows[b, j]) for j in range(m)]
+                    for b, i in enumerate(rows)])  # (B, M, 2, obs)
+    data_ran = np.array([executed(i, data_rows[b]) for b, i in enumerate(rows)])  # (B, 2, obs)
     env.close()
-    data_rows = np.stack([obs[i:i + k + 1] for i in rows])
-    data_gain = reward(obs[rows + k]) - reward(obs[rows])
-    data_moved = np.abs(obs[rows + k][:, BLOCK] - obs[rows][:, BLOCK]).max(axis=1) > 1e-3
-    imagined = reward(imagined_rows[:, :, -1]) - reward(imagined_rows[:, :, 0])
+
+    def push(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """R gain and whether the block moved at all, from first to last obs rows."""
+        moved = np.abs(last[..., BLOCK] - first[..., BLOCK]).max(axis=-1) > 1e-3
+        return reward(last) - reward(first), moved
+
+    real, moved = push(ran[..., 0, :], ran[..., 1, :])
+    data_tracked = push(data_ran[:, 0], data_ran[:, 1])[0]
+    data_gain, data_moved = push(data_rows[:, 0], data_rows[:, -1])
+    imagined = push(imagined_rows[:, :, 0], imagined_rows[:, :, -1])[0]
     pick = imagined.argmax(axis=1)
     out: dict[str, object] = {}
     if critic is not None:
