@@ -27,7 +27,13 @@ declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
-declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+# The small preset trains the option model (and Diffusion Policy's policy, which shares the
+# table) 20k steps, twice train-diffusion's small default: at 10k the options stepped slower
+# and jerkier than the data's pusher and pushed half what it did from the same states; at 20k
+# the score rose from 0.34 / 0.33 to 0.44 / 0.41 (BENCHMARKS.md, Table II, "The option
+# model trained 20k steps").
+declare -gA DIFFUSION_FLAGS=([small]="--steps 20000")
+declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The push pays under φ = true only (the regions first, then the push) and true is a quarter
 # of each batch's formulas: +9 points on the training tasks at the small preset over 3 seeds,
 # test tasks and score level. The push weight is w = 2 (train-critic's default on pusht is

@@ -110,3 +110,20 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
         assert last_value(commands(log, "train-critic")[-1], "--steps") == want_c
         assert "--horizon" in plan and last_value(plan, "--steps") == "3000"
         assert last_value(plan, "--batch-size") == "64"
+
+
+def test_pusht_small_trains_the_option_model_20k_steps(tmp_path):
+    """stages/pusht.sh's own table: the small preset trains the option model 20k steps (twice
+    train-diffusion's small default, README "PushT: LTL and the push"); --diffusion-steps still
+    overrides it, and the tiny preset keeps train-diffusion's own schedule."""
+    exe, log = fake_doppler(tmp_path)
+    env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
+    for preset, extra, want in (("small", [], "20000"), ("small", ["--diffusion-steps", "40"], "40"),
+                                ("tiny", [], None)):
+        r = run(["bash", ROOT / "stages" / "pusht.sh", "--preset", preset, "--methods", "doppler",
+                 "--seeds", "0", "--video", "0", "--out", tmp_path / f"out-{preset}-{len(extra)}",
+                 *extra], env=env)
+        assert r.code == 3 and "stage 'train-critic seed 0' failed (exit 3)" in r.err, r.err
+        option = commands(log, "train-diffusion")[-1]
+        assert "--horizon" not in option
+        assert last_value(option, "--steps") == want
