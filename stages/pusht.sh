@@ -30,8 +30,8 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # The small preset trains the option model (and Diffusion Policy's policy, which shares the
 # table) 20k steps, twice train-diffusion's small default: at 10k the options stepped slower
 # and jerkier than the data's pusher and pushed half what it did from the same states; at 20k
-# the score rose from 0.34 / 0.33 to 0.44 / 0.41 (BENCHMARKS.md, Table II, "The option
-# model trained 20k steps").
+# the score rose from 0.338 / 0.331 to 0.424 / 0.392 (train / test, 3 seeds; BENCHMARKS.md,
+# Table II, "doppler (option model 20k steps)").
 declare -gA DIFFUSION_FLAGS=([small]="--steps 20000")
 declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The push pays under φ = true only (the regions first, then the push) and true is a quarter
