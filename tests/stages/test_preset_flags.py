@@ -118,8 +118,9 @@ def test_pusht_small_trains_the_option_model_20k_steps(tmp_path):
     overrides it, and the tiny preset keeps train-diffusion's own schedule."""
     exe, log = fake_doppler(tmp_path)
     env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
-    for preset, extra, want in (("small", [], "20000"), ("small", ["--diffusion-steps", "40"], "40"),
-                                ("tiny", [], None)):
+    cases = (("small", [], "20000"), ("small", ["--diffusion-steps", "40"], "40"),
+             ("tiny", [], None))
+    for preset, extra, want in cases:
         r = run(["bash", ROOT / "stages" / "pusht.sh", "--preset", preset, "--methods", "doppler",
                  "--seeds", "0", "--video", "0", "--out", tmp_path / f"out-{preset}-{len(extra)}",
                  *extra], env=env)
