@@ -53,7 +53,7 @@ def push_score(path: str) -> dict[str, float | int | str]:
         "share_max_R_over_0.5": round(float((best > 0.5).mean()), 3)}
     if not rollout:
         out["block_dist"] = round(float(dist.mean()), 1)
-    if rollout:
+    else:
         phase = [push_phase(r[a:b], dist[a:b], labels[a:b], parse(f, props), props)
                  for a, b, f, v in zip(starts, ends, formulas, verdicts, strict=True)
                  if v == "satisfied"]
