@@ -112,13 +112,13 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
         assert last_value(plan, "--batch-size") == "64"
 
 
-def test_pusht_small_trains_the_option_model_20k_steps(tmp_path):
-    """stages/pusht.sh's own table: the small preset trains the option model 20k steps (twice
-    train-diffusion's small default, README "PushT: LTL and the push"); --diffusion-steps still
-    overrides it, and the tiny preset keeps train-diffusion's own schedule."""
+def test_pusht_small_trains_the_option_model_30k_steps(tmp_path):
+    """stages/pusht.sh's own table: the small preset trains the option model 30k steps (three
+    times train-diffusion's small default, README "PushT: LTL and the push"); --diffusion-steps
+    still overrides it, and the tiny preset keeps train-diffusion's own schedule."""
     exe, log = fake_doppler(tmp_path)
     env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
-    cases = (("small", [], "20000"), ("small", ["--diffusion-steps", "40"], "40"),
+    cases = (("small", [], "30000"), ("small", ["--diffusion-steps", "40"], "40"),
              ("tiny", [], None))
     for preset, extra, want in cases:
         r = run(["bash", ROOT / "stages" / "pusht.sh", "--preset", preset, "--methods", "doppler",
