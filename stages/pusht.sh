@@ -31,8 +31,8 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # table) 30k steps, three times train-diffusion's small default: at 10k the options stepped
 # slower and jerkier than the data's pusher and pushed half what it did from the same states;
 # the score rose from 0.338 / 0.331 (10k) to 0.424 / 0.392 (20k) and 0.463 / 0.445 (30k;
-# train / test, 3 seeds, each the same run resumed; BENCHMARKS.md, Table II, "doppler (option
-# model 30k steps)").
+# train / test, 3 seeds, the 30k model the 20k run resumed; BENCHMARKS.md, Table II,
+# "doppler (option model 30k steps)").
 declare -gA DIFFUSION_FLAGS=([small]="--steps 30000")
 declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The push pays under φ = true only (the regions first, then the push) and true is a quarter
