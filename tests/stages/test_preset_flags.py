@@ -51,17 +51,24 @@ declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
 """
 
 
-def run_stage(tmp_path: Path, *extra: str) -> tuple[list[str], list[str]]:
-    """The wrapper's pipeline, office at the small preset, up to train-critic (where the fake
-    stops it): the train-diffusion and train-critic arguments."""
+def run_to_critic(tmp_path: Path, script: Path, *args: object) -> Path:
+    """A stage script's pipeline for seed 0 with the fake doppler, up to train-critic (where
+    the fake stops it): the log of the commands it ran (appended to across calls)."""
     exe, log = fake_doppler(tmp_path)
-    wrapper = tmp_path / "wrapper.sh"
-    wrapper.write_text(TABLES.format(root=ROOT) + 'pipeline_main "$@"\n')
     env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
-    r = run(["bash", wrapper, "--preset", "small", "--env", "quadruped-office", "--methods",
-             "doppler", "--seeds", "0", "--video", "0", "--out", tmp_path / "out", *extra],
+    r = run(["bash", script, "--methods", "doppler", "--seeds", "0", "--video", "0", *args],
             env=env)
     assert r.code == 3 and "stage 'train-critic seed 0' failed (exit 3)" in r.err, r.err
+    return log
+
+
+def run_stage(tmp_path: Path, *extra: str) -> tuple[list[str], list[str]]:
+    """The wrapper's pipeline, office at the small preset, up to train-critic: the
+    train-diffusion and train-critic arguments."""
+    wrapper = tmp_path / "wrapper.sh"
+    wrapper.write_text(TABLES.format(root=ROOT) + 'pipeline_main "$@"\n')
+    log = run_to_critic(tmp_path, wrapper, "--preset", "small", "--env", "quadruped-office",
+                        "--out", tmp_path / "out", *extra)
     (diffusion,) = commands(log, "train-diffusion")
     (critic,) = commands(log, "train-critic")
     return diffusion, critic
@@ -116,15 +123,11 @@ def test_pusht_small_trains_the_option_model_30k_steps(tmp_path):
     """stages/pusht.sh's own table: the small preset trains the option model 30k steps (three
     times train-diffusion's small default, README "PushT: LTL and the push"); --diffusion-steps
     still overrides it, and the tiny preset keeps train-diffusion's own schedule."""
-    exe, log = fake_doppler(tmp_path)
-    env = {**os.environ, "DOPPLER": str(exe), "FAKE_LOG": str(log), "FAKE_STOP_AT_CRITIC": "1"}
     cases = (("small", [], "30000"), ("small", ["--diffusion-steps", "40"], "40"),
              ("tiny", [], None))
     for preset, extra, want in cases:
-        r = run(["bash", ROOT / "stages" / "pusht.sh", "--preset", preset, "--methods", "doppler",
-                 "--seeds", "0", "--video", "0", "--out", tmp_path / f"out-{preset}-{len(extra)}",
-                 *extra], env=env)
-        assert r.code == 3 and "stage 'train-critic seed 0' failed (exit 3)" in r.err, r.err
+        log = run_to_critic(tmp_path, ROOT / "stages" / "pusht.sh", "--preset", preset,
+                            "--out", tmp_path / f"out-{preset}-{len(extra)}", *extra)
         option = commands(log, "train-diffusion")[-1]
         assert "--horizon" not in option
         assert last_value(option, "--steps") == want
