@@ -246,3 +246,58 @@ def test_an_unknown_option_selection_is_refused(no_models, env):
 def test_progress_selection_needs_the_candidates(no_models, env):
     with pytest.raises(ValueError, match="candidate options"):
         _run(LineMethod(P0), [_select_spec("F p0", "progress")], no_models, env)
+
+
+class DrawsMethod(FanMethod):
+    """FanMethod whose successive calls fan toward the next set of ``draws`` (the last one
+    repeating): a sampler whose first M options may all be bad."""
+
+    def __init__(self, draws, values, speed: float = 0.15) -> None:
+        super().__init__(draws[0], values, speed)
+        self.draws = draws
+        self.batches: list[int] = []  # episodes per call
+
+    def decide(self, models, states, formulas, settings, generator):
+        self.targets = [np.asarray(t, np.float64) for t in
+                        self.draws[min(len(self.batches), len(self.draws) - 1)]]
+        self.batches.append(len(states))
+        return super().decide(models, states, formulas, settings, generator)
+
+
+def _redraw_spec(formula: str, redraws: int, key: str = "t:1#0", start=START) -> EpisodeSpec:
+    return EpisodeSpec(key=key, task=key.split("#")[0], formula=parse(formula), start=start,
+                       seed=0, settings={"select": "progress", "redraws": redraws})
+
+
+AWAY = (START[0], START[1] + 0.3)  # free, further from p0
+
+
+def test_redraws_replace_options_that_all_violate_the_formula(no_models, env):
+    # Both first options run into p0, which "~p0 U p3" must avoid; the second draw has one
+    # that moves away. Without redraws the planner executes a violation; with one it does not.
+    draws = [[P0, P0], [P0, AWAY]]
+    (plain,) = _run(DrawsMethod(draws, [1.0, 0.0]), [_redraw_spec("~p0 U p3", 0)], no_models,
+                    env, max_steps=7)
+    assert plain.end == "false"
+    method = DrawsMethod(draws, [1.0, 0.0])
+    (redrawn,) = _run(method, [_redraw_spec("~p0 U p3", 1)], no_models, env, max_steps=7)
+    assert redrawn.end == "open" and not redrawn.labels[:, 0].any()
+    assert method.batches == [1, 1]  # one decision, drawn twice
+    assert redrawn.scores == [0.0]  # the value of the option executed
+
+
+def test_redraws_go_only_to_the_episodes_whose_options_all_violate(no_models, env):
+    # Episode b's formula allows p0, so its first draw is fine and it is not redrawn; the
+    # redraw budget runs out for a while every draw violates (the last draw repeats).
+    method = DrawsMethod([[P0, P0]], [1.0, 0.0])
+    a, b = _run(method, [_redraw_spec("~p0 U p3", 3, key="a:1#0"),
+                         _redraw_spec("F p3", 3, key="b:1#0")], no_models, env, max_steps=7)
+    assert method.batches == [2, 1, 1, 1]
+    assert a.end == "false" and b.end == "open"
+
+
+def test_redraws_need_progress_selection(no_models, env):
+    spec = EpisodeSpec(key="t:1#0", task="t:1", formula=parse("F p0"), start=START, seed=0,
+                       settings={"redraws": 2})
+    with pytest.raises(ValueError, match="redraws"):
+        _run(FanMethod([P0], [0.0]), [spec], no_models, env)
