@@ -103,12 +103,6 @@ def _stem(path: str) -> str:
                    "progressed (fewer labelled steps left to satisfy it), unchanged, "
                    "regressed (more), violated -- then by Q). Recorded in the plan "
                    "records, so rollout uses it too.")
-@click.option("--redraws", type=click.IntRange(min=0), default=0, show_default=True,
-              help="With --option-select progress: when every one of the M options' imagined "
-                   "labels makes the formula false (e.g. the robot was carried beside a "
-                   "region it must avoid), sample M more, up to this many times, and choose "
-                   "among all of them. 0 executes the best of the M, as Algorithm 1 does. "
-                   "Recorded in the plan records, so rollout uses it too.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -134,7 +128,7 @@ def _stem(path: str) -> str:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
-                 option_select: str, redraws: int, replan_every: int | None,
+                 option_select: str, replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -175,9 +169,6 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     if option_select != "critic" and not isinstance(meth, OptionMethod):
         raise InputError(f"--option-select {option_select}: method '{method}' does not "
                          "choose among options (doppler, doppler-iid and q-guidance do)")
-    if redraws and option_select != "progress":
-        raise InputError(f"--redraws {redraws} needs --option-select progress (it redraws "
-                         "when every option's imagined labels make the formula false)")
     models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
     check_propositions(props, models)
     k = meth.horizon(models) - 1
@@ -195,8 +186,6 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
         settings["value"] = critic_value
     if option_select != "critic":  # likewise absent = critic
         settings["select"] = option_select
-    if redraws:  # and absent = 0
-        settings["redraws"] = redraws
 
     specs: list[EpisodeSpec] = []
     meta: dict[str, tuple[str, int]] = {}

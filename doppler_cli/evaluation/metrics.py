@@ -45,8 +45,8 @@ METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", 
            "roll_score")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
-# --option-select, --redraws).
-OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "redraws": 0}
+# --option-select).
+OPTIONAL_SETTINGS = {"value": "q1", "select": "critic"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
@@ -87,11 +87,9 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # method (the label still names them): how the planner chooses among the method's own
 # candidates (plan --option-select; stages/pusht.sh and the office stage do), and ζ, the
 # diversity guidance scale of Algorithm 2, which the paper gives only as a schedule {ζ_i}
-# without values (plan --zeta; the quadruped stage deploys 0.5), and the redraws of
-# plan --redraws, which sample more only where all M options would make φ false (the office
-# stage deploys them). M stays a variant: the paper
+# without values (plan --zeta; the quadruped stage deploys 0.5). M stays a variant: the paper
 # compares its methods at one M.
-DEPLOYABLE_SETTINGS = ("select", "zeta", "redraws")
+DEPLOYABLE_SETTINGS = ("select", "zeta")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

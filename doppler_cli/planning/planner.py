@@ -55,7 +55,7 @@ from doppler_cli.ltl import Formula, assignments_for, progress, verdict
 
 from .methods import Decision, Method, Models
 from .perturb import PerturbConfig, PerturbEvent, perturb, perturb_rng, schedule
-from .selection import OUTCOMES, SELECTIONS, candidate_outcomes, rank_by_outcome
+from .selection import SELECTIONS, select_by_progress
 
 __all__ = [
     "MODES",
@@ -278,10 +278,6 @@ def run_chunk(
     select = str(specs[0].settings.get("select", "critic"))
     if select not in SELECTIONS:
         raise ValueError(f"option selection must be one of {SELECTIONS}, got {select!r}")
-    redraws = int(specs[0].settings.get("redraws", 0))
-    if redraws < 0 or (redraws and select != "progress"):
-        raise ValueError(f"redraws must be >= 0 and need option selection 'progress', got "
-                         f"{redraws} with {select!r}")
 
     live: list[_Live] = []
     starts = []
@@ -315,13 +311,11 @@ def run_chunk(
         if need:
             states = np.stack([live[i].obs for i in need])
             phis = [live[i].phi for i in need]
-            gens, settings = [live[i].gen for i in need], specs[need[0]].settings
-            decision = method.decide(models, states, phis, settings, gens)
+            decision = method.decide(models, states, phis, specs[need[0]].settings,
+                                     [live[i].gen for i in need])
             if select == "progress":
                 decision = _by_progress(decision, phis, act_dim, config.replan_every,
-                                        label_env.label, sigma, alphabet, redraws,
-                                        _subset_decider(method, models, states, phis,
-                                                        settings, gens))
+                                        label_env.label, sigma, alphabet)
             for j, i in enumerate(need):
                 ep = live[i]
                 ep.plan = decision.plans[j]
@@ -386,55 +380,17 @@ def run_chunk(
     return [_finish(ep, act_dim, config.episode_limit) for ep in live]
 
 
-def _subset_decider(method: Method, models: Models, states: np.ndarray, phis: list[Formula],
-                    settings: Any, gens: list[torch.Generator]
-                    ) -> Callable[[list[int]], Decision]:
-    """``method.decide`` again for the episodes ``sub`` of one decision, each drawing from its
-    own generator (so a redraw depends only on its episode, not on the batch)."""
-    return lambda sub: method.decide(models, states[sub], [phis[j] for j in sub], settings,
-                                     [gens[j] for j in sub])
-
-
 def _by_progress(decision: Decision, phis: list[Formula], act_dim: int, steps: int,
                  label: Callable[[np.ndarray], np.ndarray],
                  sigma: Callable[[np.ndarray], frozenset[str]],
-                 alphabet: Sequence[frozenset[str]], redraws: int = 0,
-                 redecide: Callable[[list[int]], Decision] | None = None) -> Decision:
-    """The decision with each episode's option re-chosen by :func:`.rank_by_outcome`.
-
-    With ``redraws`` > 0, an episode all of whose candidates' imagined rows make φ false
-    (outcome ``violated``) gets M more from ``redecide`` (the method's own ``decide`` on those
-    episodes, each drawing from its own generator), up to ``redraws`` times, and the option is
-    chosen among all it drew. Why: after a perturbation that leaves the robot beside a region
-    φ must avoid, every one of M options may cross it (the office door, BENCHMARKS.md Table
-    III), and the planner would knowingly execute a violation that more samples can avoid.
-    """
+                 alphabet: Sequence[frozenset[str]]) -> Decision:
+    """The decision with each episode's option re-chosen by :func:`.select_by_progress`."""
     if decision.candidates is None or decision.values is None:
         raise ValueError("option selection 'progress' needs a method that returns its "
                          "candidate options and their values")
-    outs = candidate_outcomes(phis, decision.candidates, act_dim=act_dim, steps=steps,
-                              label=label, sigma=sigma, alphabet=alphabet)
-    pick = rank_by_outcome(phis, outs, decision.values)
-    plans, scores = decision.candidates[np.arange(len(pick)), pick], decision.values[
-        np.arange(len(pick)), pick]
-    pool = {i: (decision.candidates[i], decision.values[i], outs[i]) for i in range(len(phis))}
-    for _ in range(redraws if redecide is not None else 0):
-        stuck = [i for i in range(len(phis))
-                 if not phis[i].is_const and pool[i][2].max() == OUTCOMES.index("violated")]
-        if not stuck:
-            break
-        more = redecide(stuck)
-        assert more.candidates is not None and more.values is not None
-        more_outs = candidate_outcomes([phis[i] for i in stuck], more.candidates,
-                                       act_dim=act_dim, steps=steps, label=label, sigma=sigma,
-                                       alphabet=alphabet)
-        for j, i in enumerate(stuck):
-            c, v, o = pool[i]
-            pool[i] = (np.concatenate([c, more.candidates[j]]),
-                       np.concatenate([v, more.values[j]]), np.concatenate([o, more_outs[j]]))
-            best = int(rank_by_outcome([phis[i]], pool[i][2][None], pool[i][1][None])[0])
-            plans[i], scores[i] = pool[i][0][best], pool[i][1][best]
-    return replace(decision, plans=np.asarray(plans, np.float64), scores=np.asarray(scores))
+    pick = select_by_progress(phis, decision.candidates, decision.values, act_dim=act_dim,
+                              steps=steps, label=label, sigma=sigma, alphabet=alphabet)
+    return decision.choosing(pick)
 
 
 def _finish(ep: _Live, act_dim: int, episode_limit: int) -> EpisodeResult:
