@@ -29,7 +29,12 @@ declare -gA PLAN_MODEL_FLAGS=([tiny]="--cross-episodes"
   [small]="--cross-episodes --batch-size 32 --steps 3000"
   [paper]="--cross-episodes --n-diffusion-steps 256 --batch-size 512 --steps 125000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
-declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+# Maze2d-medium's critic trains 12,000 steps at the small preset, twice train-critic's default:
+# the walks still open at the 50-option limit fell from 28 to 13 of 200 on seed 0, and three
+# seeds satisfy 92.3 / 91.7 % of the train / test tasks (paper 90.2 / 89.6; BENCHMARKS.md,
+# Table I). Maze2d-large was not measured at 12,000 steps and keeps the default.
+declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000")
 # tiny: short episodes (4 options) with the perturbation inside them, so a smoke run is quick.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

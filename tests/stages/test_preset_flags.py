@@ -131,3 +131,16 @@ def test_pusht_small_trains_the_option_model_30k_steps(tmp_path):
         option = commands(log, "train-diffusion")[-1]
         assert "--horizon" not in option
         assert last_value(option, "--steps") == want
+
+
+def test_maze2d_medium_small_trains_the_critic_12k_steps(tmp_path):
+    """stages/maze2d.sh's own table: Maze2d-medium's small preset trains the critic 12,000
+    steps (BENCHMARKS.md, Table I); --critic-steps still overrides it, and Maze2d-large and the
+    tiny preset keep train-critic's own schedule."""
+    cases = (("maze2d-medium", "small", [], "12000"),
+             ("maze2d-medium", "small", ["--critic-steps", "40"], "40"),
+             ("maze2d-large", "small", [], None), ("maze2d-medium", "tiny", [], None))
+    for i, (env, preset, extra, want) in enumerate(cases):
+        log = run_to_critic(tmp_path, ROOT / "stages" / "maze2d.sh", "--preset", preset,
+                            "--env", env, "--out", tmp_path / f"out-{i}", *extra)
+        assert last_value(commands(log, "train-critic")[-1], "--steps") == want
