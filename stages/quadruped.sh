@@ -37,7 +37,11 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # data, diffusion model and 20 starts: --critic-steps 2000 gave Q anti-correlated with progress
 # to the screen and 5% rollout satisfaction (the robot idled by the door), 6000 gave 100%
 # (perturbed 85%).
-declare -gA DIFFUSION_FLAGS=() CRITIC_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+# The office's critic trains 12,000 steps at the small preset: on three seeds retrained at
+# d5676b0 (their 6,000-step critics resumed) LTL rose from 90.0 to 96.7 % and perturbed from
+# 80.0 to 88.3 (paper 95 / 85; BENCHMARKS.md, Table III). The lab keeps 6,000 (not measured).
+declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
 # small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -144,3 +144,12 @@ def test_maze2d_medium_small_trains_the_critic_12k_steps(tmp_path):
         log = run_to_critic(tmp_path, ROOT / "stages" / "maze2d.sh", "--preset", preset,
                             "--env", env, "--out", tmp_path / f"out-{i}", *extra)
         assert last_value(commands(log, "train-critic")[-1], "--steps") == want
+
+
+def test_the_office_small_trains_the_critic_12k_steps(tmp_path):
+    """stages/quadruped.sh's own table: the office's small preset trains the critic 12,000
+    steps (BENCHMARKS.md, Table III); the lab keeps train-critic's own schedule."""
+    for env, want in (("quadruped-office", "12000"), ("quadruped-lab", None)):
+        log = run_to_critic(tmp_path, ROOT / "stages" / "quadruped.sh", "--preset", "small",
+                            "--env", env, "--out", tmp_path / f"out-{env}")
+        assert last_value(commands(log, "train-critic")[-1], "--steps") == want
