@@ -12,6 +12,7 @@ import shlex
 import stat
 from pathlib import Path
 
+import pytest
 from conftest import ROOT, run
 
 FAKE = """#!/usr/bin/env bash
@@ -119,37 +120,29 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
         assert last_value(plan, "--batch-size") == "64"
 
 
-def test_pusht_small_trains_the_option_model_30k_steps(tmp_path):
-    """stages/pusht.sh's own table: the small preset trains the option model 30k steps (three
-    times train-diffusion's small default, README "PushT: LTL and the push"); --diffusion-steps
-    still overrides it, and the tiny preset keeps train-diffusion's own schedule."""
-    cases = (("small", [], "30000"), ("small", ["--diffusion-steps", "40"], "40"),
-             ("tiny", [], None))
-    for preset, extra, want in cases:
-        log = run_to_critic(tmp_path, ROOT / "stages" / "pusht.sh", "--preset", preset,
-                            "--out", tmp_path / f"out-{preset}-{len(extra)}", *extra)
-        option = commands(log, "train-diffusion")[-1]
-        assert "--horizon" not in option
-        assert last_value(option, "--steps") == want
+# The stage scripts' own tables: PushT's small preset trains the option model 30k steps
+# (README "PushT: LTL and the push"), Maze2d-medium's and the office's small presets train the
+# critic 12,000 steps (BENCHMARKS.md, Tables I and III); --diffusion-steps / --critic-steps
+# still override them, and the other rooms, mazes and presets keep the subcommand's schedule.
+OWN_TABLES = [
+    ("pusht.sh", ["--preset", "small"], "train-diffusion", "30000"),
+    ("pusht.sh", ["--preset", "small", "--diffusion-steps", "40"], "train-diffusion", "40"),
+    ("pusht.sh", ["--preset", "tiny"], "train-diffusion", None),
+    ("maze2d.sh", ["--preset", "small", "--env", "maze2d-medium"], "train-critic", "12000"),
+    ("maze2d.sh", ["--preset", "small", "--env", "maze2d-medium", "--critic-steps", "40"],
+     "train-critic", "40"),
+    ("maze2d.sh", ["--preset", "small", "--env", "maze2d-large"], "train-critic", None),
+    ("maze2d.sh", ["--preset", "tiny", "--env", "maze2d-medium"], "train-critic", None),
+    ("quadruped.sh", ["--preset", "small", "--env", "quadruped-office"], "train-critic",
+     "12000"),
+    ("quadruped.sh", ["--preset", "small", "--env", "quadruped-lab"], "train-critic", None),
+]
 
 
-def test_maze2d_medium_small_trains_the_critic_12k_steps(tmp_path):
-    """stages/maze2d.sh's own table: Maze2d-medium's small preset trains the critic 12,000
-    steps (BENCHMARKS.md, Table I); --critic-steps still overrides it, and Maze2d-large and the
-    tiny preset keep train-critic's own schedule."""
-    cases = (("maze2d-medium", "small", [], "12000"),
-             ("maze2d-medium", "small", ["--critic-steps", "40"], "40"),
-             ("maze2d-large", "small", [], None), ("maze2d-medium", "tiny", [], None))
-    for i, (env, preset, extra, want) in enumerate(cases):
-        log = run_to_critic(tmp_path, ROOT / "stages" / "maze2d.sh", "--preset", preset,
-                            "--env", env, "--out", tmp_path / f"out-{i}", *extra)
-        assert last_value(commands(log, "train-critic")[-1], "--steps") == want
-
-
-def test_the_office_small_trains_the_critic_12k_steps(tmp_path):
-    """stages/quadruped.sh's own table: the office's small preset trains the critic 12,000
-    steps (BENCHMARKS.md, Table III); the lab keeps train-critic's own schedule."""
-    for env, want in (("quadruped-office", "12000"), ("quadruped-lab", None)):
-        log = run_to_critic(tmp_path, ROOT / "stages" / "quadruped.sh", "--preset", "small",
-                            "--env", env, "--out", tmp_path / f"out-{env}")
-        assert last_value(commands(log, "train-critic")[-1], "--steps") == want
+@pytest.mark.parametrize(("script", "args", "stage", "want"), OWN_TABLES)
+def test_a_stage_scripts_own_table_sets_the_training_steps(tmp_path, script, args, stage,
+                                                           want):
+    log = run_to_critic(tmp_path, ROOT / "stages" / script, "--out", tmp_path / "out", *args)
+    cmd = commands(log, stage)[-1]
+    assert "--horizon" not in cmd  # the option model, not the plan model or the policy
+    assert last_value(cmd, "--steps") == want
