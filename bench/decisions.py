@@ -54,7 +54,7 @@ import torch
 
 from doppler_cli.artifacts import read_jsonl
 from doppler_cli.envs.registry import make
-from doppler_cli.learn.transitions import env_task_reward
+from doppler_cli.envs.registry import task_reward as env_task_reward
 from doppler_cli.ltl import TRUE, assignments_for
 from doppler_cli.models.critic import SCORE_MODES
 from doppler_cli.planning.methods import Decision, Method

@@ -42,8 +42,8 @@ import torch
 
 from doppler_cli.artifacts import open_dataset
 from doppler_cli.envs.registry import make
+from doppler_cli.envs.registry import task_reward as env_task_reward
 from doppler_cli.errors import InputError
-from doppler_cli.learn.transitions import env_task_reward
 from doppler_cli.learn.windows import window_starts
 from doppler_cli.models.checkpoint import load_diffusion
 from doppler_cli.models.critic import load_critic, score

@@ -24,18 +24,12 @@ def device_options(f: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def setup_torch(device: str, threads: int | None) -> str:
-    """Apply ``--threads`` and resolve ``--device`` to ``cpu`` or ``cuda``."""
-    import torch
+    """Apply ``--threads`` and resolve ``--device`` to ``cpu`` or ``cuda`` (runtime's rules,
+    the trainers' too)."""
+    from doppler_cli.runtime import resolve_device, set_threads
 
-    if threads is not None:
-        if threads < 1:
-            raise InputError(f"--threads must be >= 1, got {threads}")
-        torch.set_num_threads(threads)
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device cuda: no CUDA device is available here")
-    return device
+    set_threads(threads)
+    return resolve_device(device).type
 
 
 def check_propositions(env_props: list[str], models: Any) -> None:

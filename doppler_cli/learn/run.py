@@ -3,18 +3,18 @@
 What a training run does besides its steps, the same way in every trainer:
 
 - :class:`RunPaths`: the files beside the output checkpoint (state, metrics, preview);
-- :func:`resolve_device`, :func:`set_threads`, :func:`distributed` (:class:`Dist`),
+- :func:`distributed` (:class:`Dist`, on :func:`doppler_cli.runtime.resolve_device`),
   :func:`local_batch`, :func:`ddp_wrap`, :func:`agree`, :func:`barrier`: where the run
   computes, and the torchrun process group under DDP;
 - :func:`apply_preset` and the ``check_*`` validators: a preset with its overrides;
-- :class:`StopSignals`, :class:`TrainingInterrupted`, :class:`StateSaves`: SIGTERM/SIGINT stop
-  at a step boundary after the state is saved (exit 128 + signal); states are saved on a
-  cadence and at the end; :func:`check_finite_loss` names the last good one;
+- :class:`TrainingInterrupted`, :class:`StateSaves` (with ``runtime.StopSignals``):
+  SIGTERM/SIGINT stop at a step boundary after the state is saved (exit 128 + signal);
+  states are saved on a cadence and at the end; :func:`check_finite_loss` names the last
+  good one;
 - :class:`Metrics`: the metrics JSON-lines file, cut back to the resumed step on ``--resume``;
 - :func:`state_payload`, :func:`open_state`, :func:`restore_progress` and the
   ``check_state_*`` / :func:`check_same_run` refusals: the ``--resume`` training state and
   what it must share with the run that continues it;
-- :func:`key_generator`: generators that are functions of their keys only (resumable draws).
 
 The trainers keep what differs: their configs, models, batches and losses.
 """
@@ -28,13 +28,11 @@ import math
 import os
 import signal
 import sys
-import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 
@@ -42,6 +40,7 @@ from doppler_cli.artifacts.jsonl import dumps_record, provenance_record
 from doppler_cli.console import log
 from doppler_cli.errors import DopplerError, InputError, WorkError
 from doppler_cli.models.checkpoint import load_torch
+from doppler_cli.runtime import StopSignals, resolve_device
 
 # Fields that may change when a run is resumed (they do not change what a step computes).
 RESUMABLE_CHANGES = ("steps", "checkpoint_every", "log_every")
@@ -99,25 +98,6 @@ class Dist:
         return self.rank == 0
 
 
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """``cpu``, ``cuda`` (error when absent) or ``auto`` (cuda when available)."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise InputError("--device cuda: no CUDA device is available (use cpu or auto)")
-        return torch.device("cuda", local_rank % torch.cuda.device_count())
-    if name != "cpu":
-        raise InputError(f"unknown device '{name}' (use cpu, cuda or auto)")
-    return torch.device("cpu")
-
-
-def set_threads(threads: int | None) -> None:
-    """``--threads``: torch's CPU threads for this process (None leaves torch's default)."""
-    if threads is not None:
-        torch.set_num_threads(max(1, threads))
-
-
 @contextlib.contextmanager
 def distributed(device_name: str) -> Iterator[Dist]:
     """Join the torchrun process group when WORLD_SIZE > 1 (and leave it afterwards)."""
@@ -173,13 +153,6 @@ def barrier(dd: Dist) -> None:
         dist.barrier()
 
 
-def key_generator(*keys: int) -> torch.Generator:
-    """A CPU generator that is a function of the keys only (e.g. (seed, rank, step)), not of a
-    running stream: a resumed run draws exactly what the uninterrupted one would have."""
-    state = np.random.SeedSequence(list(keys)).generate_state(2, dtype=np.uint32)
-    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
-
-
 # -- configuration ------------------------------------------------------------------------------
 def apply_preset(presets: Mapping[str, Mapping[str, Any]], preset: str,
                  overrides: Mapping[str, Any] | None, fields: Mapping[str, Any],
@@ -231,31 +204,6 @@ class TrainingInterrupted(DopplerError):
         super().__init__(f"{name} at step {step}: training state saved to {state} "
                          "(continue with --resume)")
         self.exit_code = 128 + int(signum)
-
-
-class StopSignals:
-    """Record SIGTERM/SIGINT instead of dying, so a loop can save and exit at a boundary (a
-    step, a chunk of episodes). A second SIGINT interrupts at once (a user who really wants
-    out). Outside the main thread (where Python allows no handlers) it records nothing."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGTERM, signal.SIGINT):
-                self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
 
 
 # -- metrics ------------------------------------------------------------------------------------

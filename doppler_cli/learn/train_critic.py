@@ -72,6 +72,7 @@ from doppler_cli.artifacts import (
     validate,
 )
 from doppler_cli.console import log, progress
+from doppler_cli.envs.registry import task_reward, task_reward_weight
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import Closure
 from doppler_cli.models.checkpoint import save_torch_atomic
@@ -117,8 +118,6 @@ from .train_diffusion import TrainingData
 from .transitions import (
     TASK_PHASES,
     TransitionTable,
-    default_task_reward_weight,
-    env_task_reward,
     monte_carlo_outcomes,
     progress_windows,
 )
@@ -262,8 +261,8 @@ def with_task_reward(config: CriticTrainConfig, env_id: str) -> CriticTrainConfi
     ``true_share`` where no task reward is on."""
     w = config.task_reward_weight
     if w is None:
-        w = default_task_reward_weight(env_id)
-    elif w > 0 and env_task_reward(env_id) is None:
+        w = task_reward_weight(env_id)
+    elif w > 0 and task_reward(env_id) is None:
         raise InputError(f"--task-reward-weight {w:g}: env '{env_id}' has no task reward "
                          "besides the formula (only pusht has one)")
     if config.true_share is not None and not w > 0:
@@ -294,7 +293,7 @@ def draw_formulas(pool: np.ndarray, n: int, generator: torch.Generator, *,
 def task_rewards_of(env_id: str, obs: np.ndarray, chunk: int = 65536) -> np.ndarray | None:
     """Per-row task reward R(s) (T,) float64 of a dataset's obs, None without one (chunked:
     the vectorized coverage holds a few (chunk, 9, 2) temporaries)."""
-    fn = env_task_reward(env_id)
+    fn = task_reward(env_id)
     if fn is None:
         return None
     o = np.asarray(obs)

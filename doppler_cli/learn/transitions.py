@@ -56,8 +56,6 @@ every array is bit-identical to the LTL-only transitions.
 
 from __future__ import annotations
 
-import importlib
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,13 +63,10 @@ import numpy as np
 from doppler_cli.ltl import Closure
 
 __all__ = [
-    "TASK_REWARD_ENVS",
     "TaskProgress",
     "TransitionTable",
     "Transitions",
     "TASK_PHASES",
-    "default_task_reward_weight",
-    "env_task_reward",
     "monte_carlo_outcomes",
     "option_steps",
     "progress_windows",
@@ -82,25 +77,6 @@ __all__ = [
 
 # Under which formulas the task's progress is rewarded (module docstring).
 TASK_PHASES = ("always", "satisfied")
-
-# Envs with a task reward besides the formula: env id -> module exposing ``task_reward(obs)``
-# (vectorized, values in [0, 1], 1 = the manipulation is finished) and
-# ``TASK_REWARD_WEIGHT`` (the default w). Imported lazily: training Maze2d never loads pymunk.
-TASK_REWARD_ENVS: dict[str, str] = {"pusht": "doppler_cli.envs.pusht"}
-
-
-def env_task_reward(env_id: str) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The env's task reward R(obs) (vectorized over rows), or None when it has none."""
-    name = TASK_REWARD_ENVS.get(env_id)
-    return None if name is None else importlib.import_module(name).task_reward
-
-
-def default_task_reward_weight(env_id: str) -> float:
-    """The default w of the combined reward: the env's ``TASK_REWARD_WEIGHT``, 0 without a
-    task reward."""
-    name = TASK_REWARD_ENVS.get(env_id)
-    return 0.0 if name is None else float(importlib.import_module(name).TASK_REWARD_WEIGHT)
-
 
 @dataclass(frozen=True)
 class TaskProgress:

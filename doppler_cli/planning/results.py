@@ -63,11 +63,11 @@ _FLOATS = ("score", "plan_score")
 
 def task_reward_fn(env_id: str) -> Any:
     """The env's vectorized task reward R(obs), or None (Maze2d, quadruped)."""
-    # The table of envs with a task reward lives with the critic's combined reward, so the
-    # score and the training reward cannot disagree about which envs have one.
-    from doppler_cli.learn.transitions import env_task_reward
+    # The env registry's table, which the critic's combined reward reads too, so the score
+    # and the training reward cannot disagree about which envs have one.
+    from doppler_cli.envs.registry import task_reward
 
-    return env_task_reward(env_id)
+    return task_reward(env_id)
 
 
 def episode_score(rewards: np.ndarray | None) -> tuple[float, int]:

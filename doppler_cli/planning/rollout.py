@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from doppler_cli.errors import DopplerError, InputError
-from doppler_cli.learn.run import StopSignals
+from doppler_cli.runtime import StopSignals
 
 from .methods import Method, Models, get_method, load_models
 from .perturb import PerturbConfig
@@ -31,7 +31,8 @@ from .planner import (
 )
 from .records import PlanRecord
 
-# StopSignals is the trainers' (learn.run), here checked between chunks instead of steps.
+# StopSignals (runtime) is checked between chunks of episodes, as the trainers check it
+# between steps.
 __all__ = ["RolloutInterrupted", "RolloutSetup", "StopSignals", "check_consistent",
            "fingerprint", "planner_config", "run_rollout", "setup_from_record"]
 
