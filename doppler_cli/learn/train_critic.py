@@ -88,12 +88,12 @@ from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.rgcn import FormulaGraphs, GraphTensors
 from doppler_cli.models.sampling import sample_iid
+from doppler_cli.runtime import StopSignals, key_generator, set_threads
 
 from .run import (
     Metrics,
     RunPaths,
     StateSaves,
-    StopSignals,
     agree,
     apply_preset,
     barrier,
@@ -107,11 +107,9 @@ from .run import (
     cpu_state,
     ddp_wrap,
     distributed,
-    key_generator,
     local_batch,
     open_state,
     restore_progress,
-    set_threads,
     state_payload,
 )
 from .train_diffusion import TrainingData

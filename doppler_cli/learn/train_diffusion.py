@@ -51,12 +51,12 @@ from doppler_cli.models.diffusion import DiffusionConfig, OptionDiffusion
 from doppler_cli.models.ema import EMA
 from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.sampling import sample_iid
+from doppler_cli.runtime import StopSignals, key_generator, set_threads
 
 from .run import (
     Metrics,
     RunPaths,
     StateSaves,
-    StopSignals,
     agree,
     apply_preset,
     barrier,
@@ -68,11 +68,9 @@ from .run import (
     cpu_state,
     ddp_wrap,
     distributed,
-    key_generator,
     local_batch,
     open_state,
     restore_progress,
-    set_threads,
     state_payload,
 )
 from .windows import (

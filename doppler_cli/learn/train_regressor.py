@@ -60,12 +60,12 @@ from doppler_cli.models.regressor import (
     save_regressor,
 )
 from doppler_cli.models.rgcn import FormulaGraphs
+from doppler_cli.runtime import StopSignals, key_generator, resolve_device, set_threads
 
 from .run import (
     Metrics,
     RunPaths,
     StateSaves,
-    StopSignals,
     apply_preset,
     check_at_least,
     check_finite_loss,
@@ -75,11 +75,8 @@ from .run import (
     check_state_format,
     check_state_inputs,
     cpu_state,
-    key_generator,
     open_state,
-    resolve_device,
     restore_progress,
-    set_threads,
     state_payload,
 )
 from .train_critic import CriticData, check_inputs, split_episodes
