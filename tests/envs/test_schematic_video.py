@@ -17,7 +17,7 @@ from doppler_cli.envs.schematic import (
     draw_schematic,
     world_to_pixel,
 )
-from doppler_cli.envs.video import read_video_info, write_video
+from doppler_cli.envs.video import ffmpeg_exe, read_video_info, video_codec, write_video
 
 
 def scene(x_down: bool) -> Schematic:
@@ -135,6 +135,40 @@ def test_video_round_trip(tmp_path):
     # replaced atomically; odd sizes are padded to even
     assert write_video(out, frames(3, 33, 21), fps=10) == 3
     assert read_video_info(out) == (3, 34, 22, pytest.approx(10.0))
+
+
+def _boxes(data: bytes) -> dict[str, bytes]:
+    """The top-level ISO-BMFF boxes of an mp4 (size, type, payload), by type."""
+    out, i = {}, 0
+    while i + 8 <= len(data):
+        size, kind = int.from_bytes(data[i:i + 4], "big"), data[i + 4:i + 8].decode("latin-1")
+        if size == 1:
+            size = int.from_bytes(data[i + 8:i + 16], "big")
+        out[kind] = data[i + 8:i + size]
+        i += size
+    return out
+
+
+def test_videos_are_h264_that_browsers_play(tmp_path):
+    """H.264 in yuv420p (what browsers decode), found two independent ways: ffmpeg's description
+    of the stream, and the sample entry 'avc1' in the file's own boxes (MPEG-4 Part 2 would be
+    'mp4v'); the index ('moov') comes before the data ('mdat') so playback starts early."""
+    import subprocess
+
+    out = tmp_path / "v.mp4"
+    write_video(out, frames(10, 33, 21), fps=10)
+    assert video_codec(out) == "h264"
+    info = subprocess.run([ffmpeg_exe(), "-hide_banner", "-i", str(out)], capture_output=True,
+                          text=True).stderr
+    assert "Video: h264" in info and "yuv420p" in info and "34x22" in info
+    data = out.read_bytes()
+    boxes = _boxes(data)
+    assert list(boxes).index("moov") < list(boxes).index("mdat")
+    assert b"avc1" in boxes["moov"] and b"mp4v" not in boxes["moov"]
+    # Deterministic: the same frames give the same bytes.
+    again = tmp_path / "again.mp4"
+    write_video(again, frames(10, 33, 21), fps=10)
+    assert again.read_bytes() == data
 
 
 def test_video_refuses_empty_and_mixed(tmp_path):
