@@ -1,15 +1,21 @@
-"""The R-GCN formula encoder (after LTL2Action's ``RGCNRootShared``) on torch-geometric.
+"""The R-GCN formula encoder (after LTL2Action's ``RGCNRootShared``).
 
 A formula's graph (``ltl.graph``: AST nodes one-hot over operators and propositions, typed
 edges self/arg/arg1/arg2 pointing child -> parent) is embedded as
 
     h0 = W_in x                                   (one-hot -> hidden, no activation)
-    h  = tanh(RGCNConv([h, h0]))   8 times        (ONE shared relational layer)
+    h  = tanh(RelationalConv([h, h0]))  8 times   (ONE shared relational layer)
     e  = h[root]                                  (root readout)
 
 with hidden = 32. Concatenating h0 at every application lets the shared layer see each
 node's own type however deep the messages have travelled (LTL2Action's design), and 8
 applications cover the height of every formula in the task sets (Maze2d's is at most 6).
+
+:class:`RelationalConv` is torch-geometric's ``RGCNConv`` (no basis or block decomposition,
+mean aggregation, root weight, bias) written out in plain torch: the same parameters under
+the same names, initialised with the same random draws in the same order, so a seeded
+encoder and its checkpoints are those that ``RGCNConv`` gives. The tests check it against
+``RGCNConv`` (its initialisation and its ``forward``) where torch-geometric is installed.
 
 :class:`FormulaGraphs` holds a fixed list of formulas (a closure's rows) as one DAG of their
 distinct sub-formulas, so a training step encodes every distinct subtree of the closure once
@@ -18,17 +24,17 @@ and gathers the root embeddings its batch needs.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torch_geometric.nn import RGCNConv
 
 from doppler_cli.ltl import EDGE_TYPES, Formula, formula_graph, graph_vocabulary
 
-__all__ = ["FormulaEncoder", "FormulaGraphs", "GraphTensors"]
+__all__ = ["FormulaEncoder", "FormulaGraphs", "GraphTensors", "RelationalConv"]
 
 
 @dataclass(frozen=True)
@@ -136,70 +142,103 @@ class FormulaGraphs:
                             self._roots[r.to(device=self.device, dtype=torch.long)])
 
 
-class FormulaEncoder(nn.Module):
-    """R-GCN over formula graphs: one shared ``RGCNConv(2h, h)`` applied ``layers`` times on
-    ``[h, h0]`` with tanh, root readout; ``forward(graph) -> (G, hidden)``.
+class RelationalConv(nn.Module):
+    """One relational graph convolution with mean aggregation per relation:
 
-    ``fast=True`` (the default) evaluates the same ``RGCNConv`` -- its weights, its mean
-    aggregation per relation, its root weight and bias -- as one matmul, one gather and one
-    ``index_add`` per application. PyG's ``forward`` loops over the relations with several
-    Python-level ops each, and on these small graphs (a batch of formulas is a few thousand
-    nodes) that overhead, 8 applications x 4 encoders per critic step, was most of a CPU
-    training step. ``fast=False`` calls ``RGCNConv.forward`` itself; the tests check the two
-    agree to float rounding.
+        out[i] = x[i] @ root + bias + sum_r mean_{j -> i under r} x[j] @ weight[r]
+
+    ``weight`` (relations, in, out), ``root`` (in, out) and ``bias`` (out,) are registered in
+    that order and initialised as ``RGCNConv`` does: Glorot-uniform ``weight`` then ``root``
+    (bound sqrt(6 / (in + out)), over the last two dimensions), zero ``bias``.
+
+    ``forward`` evaluates the layer as one matmul, one gather and one ``index_add``. PyG's
+    ``RGCNConv.forward`` loops over the relations with several Python-level ops each, and on
+    these small graphs (a batch of formulas is a few thousand nodes) that overhead, 8
+    applications x 4 encoders per critic step, was most of a CPU training step.
     """
 
-    def __init__(self, vocab_size: int, hidden: int = 32, layers: int = 8,
-                 fast: bool = True) -> None:
+    def __init__(self, in_channels: int, out_channels: int, num_relations: int) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        self.out_channels = out_channels
+        self.num_relations = num_relations
+        self.weight = nn.Parameter(torch.empty(num_relations, in_channels, out_channels))
+        self.root = nn.Parameter(torch.empty(in_channels, out_channels))
+        self.bias = nn.Parameter(torch.empty(out_channels))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Glorot-uniform ``weight`` and ``root`` (drawn in that order), zero ``bias``."""
+        with torch.no_grad():
+            for p in (self.weight, self.root):
+                bound = math.sqrt(6.0 / (p.size(-2) + p.size(-1)))
+                p.uniform_(-bound, bound)
+            self.bias.zero_()
+
+    def edge_norm(self, edge_index: Tensor, edge_type: Tensor, n: int) -> Tensor:
+        """1 / (in-degree of each edge's target under the edge's relation): the mean."""
+        r = self.num_relations
+        key = edge_index[1] * r + edge_type
+        deg = torch.zeros(n * r, dtype=torch.float32, device=key.device)
+        deg.index_add_(0, key, torch.ones_like(key, dtype=torch.float32))
+        return deg[key].reciprocal()
+
+    def stacked_weight(self) -> Tensor:
+        """``weight`` as one (in, relations * out) matrix: every relation in one matmul."""
+        r, c_in, c_out = self.weight.shape
+        return self.weight.permute(1, 0, 2).reshape(c_in, r * c_out)
+
+    def propagate(self, x: Tensor, edge_index: Tensor, edge_type: Tensor, norm: Tensor,
+                  weight: Tensor) -> Tensor:
+        """The layer given :meth:`edge_norm` and :meth:`stacked_weight`, which a caller
+        applying it several times to one graph computes once."""
+        n = x.shape[0]
+        c_out = self.out_channels
+        hw = (x @ weight).view(n, self.num_relations, c_out)  # every node, every relation
+        src, dst = edge_index[0], edge_index[1]
+        msg = hw[src, edge_type] * norm[:, None]
+        out = torch.zeros(n, c_out, dtype=x.dtype, device=x.device).index_add_(0, dst, msg)
+        out = out + x @ self.root
+        return out + self.bias
+
+    def forward(self, x: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
+        norm = self.edge_norm(edge_index, edge_type, x.shape[0])
+        return self.propagate(x, edge_index, edge_type, norm, self.stacked_weight())
+
+    def extra_repr(self) -> str:
+        return (f"{self.in_channels}, {self.out_channels}, "
+                f"num_relations={self.num_relations}")
+
+
+class FormulaEncoder(nn.Module):
+    """R-GCN over formula graphs: one shared ``RelationalConv(2h, h)`` applied ``layers``
+    times on ``[h, h0]`` with tanh, root readout; ``forward(graph) -> (G, hidden)``.
+
+    The graph's edge norms and the stacked relation weights are computed once per forward
+    and shared by the ``layers`` applications.
+    """
+
+    def __init__(self, vocab_size: int, hidden: int = 32, layers: int = 8) -> None:
         super().__init__()
         if hidden < 1 or layers < 1:
             raise ValueError("hidden and layers must be >= 1")
         self.hidden = hidden
         self.layers = layers
-        self.fast = fast
         self.input = nn.Linear(vocab_size, hidden)
-        # Mean aggregation per relation (PyG's default); in a formula tree every node has at
-        # most one child per edge type plus its self edge, so it is also the sum.
-        self.conv = RGCNConv(2 * hidden, hidden, num_relations=len(EDGE_TYPES))
+        # Mean aggregation per relation (RGCNConv's default); in a formula tree every node has
+        # at most one child per edge type plus its self edge, so it is also the sum.
+        self.conv = RelationalConv(2 * hidden, hidden, num_relations=len(EDGE_TYPES))
 
     @property
     def out_dim(self) -> int:
         return self.hidden
 
-    def _edge_norm(self, graph: GraphTensors, n: int) -> Tensor:
-        """1 / (in-degree of each edge's target under the edge's relation): PyG's mean."""
-        r = self.conv.num_relations
-        key = graph.edge_index[1] * r + graph.edge_type
-        deg = torch.zeros(n * r, dtype=torch.float32, device=key.device)
-        deg.index_add_(0, key, torch.ones_like(key, dtype=torch.float32))
-        return deg[key].reciprocal()
-
-    def _conv(self, x: Tensor, graph: GraphTensors, norm: Tensor, weight: Tensor) -> Tensor:
-        """``self.conv(x, edge_index, edge_type)`` in closed form (see the class docstring)."""
-        n = x.shape[0]
-        r, _, c_out = self.conv.weight.shape
-        hw = (x @ weight).view(n, r, c_out)  # every node through every relation's weight
-        src, dst = graph.edge_index[0], graph.edge_index[1]
-        msg = hw[src, graph.edge_type] * norm[:, None]
-        out = torch.zeros(n, c_out, dtype=x.dtype, device=x.device).index_add_(0, dst, msg)
-        if self.conv.root is not None:
-            out = out + x @ self.conv.root
-        if self.conv.bias is not None:
-            out = out + self.conv.bias
-        return out
-
     def forward(self, graph: GraphTensors) -> Tensor:
         h0 = self.input(graph.x)
         h = h0
-        if self.fast:
-            n = h0.shape[0]
-            norm = self._edge_norm(graph, n)
-            r, c_in, c_out = self.conv.weight.shape
-            weight = self.conv.weight.permute(1, 0, 2).reshape(c_in, r * c_out)
-            for _ in range(self.layers):
-                h = torch.tanh(self._conv(torch.cat([h, h0], dim=1), graph, norm, weight))
-        else:
-            for _ in range(self.layers):
-                h = torch.tanh(self.conv(torch.cat([h, h0], dim=1), graph.edge_index,
-                                         graph.edge_type))
+        norm = self.conv.edge_norm(graph.edge_index, graph.edge_type, h0.shape[0])
+        weight = self.conv.stacked_weight()
+        for _ in range(self.layers):
+            h = torch.tanh(self.conv.propagate(torch.cat([h, h0], dim=1), graph.edge_index,
+                                               graph.edge_type, norm, weight))
         return h[graph.root]

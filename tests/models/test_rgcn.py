@@ -1,12 +1,15 @@
-"""The R-GCN formula encoder: batching, equal formulas, swapped propositions."""
+"""The R-GCN formula encoder: batching, equal formulas, swapped propositions, and its
+relational layer against torch-geometric's ``RGCNConv`` (the oracle, from the ``test`` extra;
+those checks are skipped where torch-geometric is not installed)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from doppler_cli.ltl import EDGE_TYPES, batch_graphs, build_closure, formula_graph, parse
-from doppler_cli.models.rgcn import FormulaEncoder, FormulaGraphs, GraphTensors
+from doppler_cli.models.rgcn import FormulaEncoder, FormulaGraphs, GraphTensors, RelationalConv
 
 PROPS = ["p0", "p1", "p2", "p3"]
 
@@ -16,13 +19,60 @@ def _encoder(graphs: FormulaGraphs) -> FormulaEncoder:
     return FormulaEncoder(graphs.vocab_size, hidden=32, layers=8).eval()
 
 
+def _rgcnconv():
+    return pytest.importorskip("torch_geometric.nn").RGCNConv
+
+
+def _oracle(enc: FormulaEncoder, graph: GraphTensors) -> torch.Tensor:
+    """The encoder with RGCNConv.forward (loaded with the encoder's weights) as its layer."""
+    conv = _rgcnconv()(enc.conv.in_channels, enc.conv.out_channels, enc.conv.num_relations)
+    conv.load_state_dict(enc.conv.state_dict())
+    h0 = enc.input(graph.x)
+    h = h0
+    for _ in range(enc.layers):
+        h = torch.tanh(conv(torch.cat([h, h0], dim=1), graph.edge_index, graph.edge_type))
+    return h[graph.root]
+
+
 def test_one_shared_relational_layer():
     enc = FormulaEncoder(13)
-    convs = [m for m in enc.modules() if type(m).__name__ == "RGCNConv"]
+    convs = [m for m in enc.modules() if isinstance(m, RelationalConv)]
     assert len(convs) == 1  # ONE layer, applied 8 times
     assert convs[0].in_channels == 64 and convs[0].out_channels == 32
     assert convs[0].num_relations == len(EDGE_TYPES)
     assert enc.layers == 8
+    assert [n for n, _ in enc.conv.named_parameters()] == ["weight", "root", "bias"]
+
+
+def test_initialisation_is_glorot_uniform_and_zero_bias():
+    torch.manual_seed(0)
+    conv = RelationalConv(64, 32, 4)
+    bound = (6.0 / (64 + 32)) ** 0.5
+    for p in (conv.weight, conv.root):
+        assert p.abs().max() <= bound and p.abs().max() > 0.9 * bound
+    assert torch.equal(conv.bias, torch.zeros(32))
+    torch.manual_seed(0)  # weight first, then root, from the global generator
+    w = torch.empty(4, 64, 32).uniform_(-bound, bound)
+    r = torch.empty(64, 32).uniform_(-bound, bound)
+    assert torch.equal(conv.weight, w) and torch.equal(conv.root, r)
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_initialisation_draws_what_rgcnconv_draws(seed):
+    """Same parameters, same names, same random draws in the same order: a seeded encoder
+    (and its checkpoints) is the one torch-geometric's RGCNConv gave."""
+    rgcnconv = _rgcnconv()
+    torch.manual_seed(seed)
+    ref = rgcnconv(64, 32, num_relations=len(EDGE_TYPES))
+    ref_next = torch.get_rng_state()
+    torch.manual_seed(seed)
+    ours = RelationalConv(64, 32, num_relations=len(EDGE_TYPES))
+    assert torch.equal(torch.get_rng_state(), ref_next)  # what follows draws the same too
+    ref_state, our_state = ref.state_dict(), ours.state_dict()
+    assert list(our_state) == list(ref_state)
+    for k in ref_state:
+        assert our_state[k].shape == ref_state[k].shape
+        assert torch.equal(our_state[k], ref_state[k]), k
 
 
 def test_equal_formulas_equal_embeddings_and_swapped_props_differ():
@@ -74,8 +124,7 @@ def test_shared_subtree_dag_equals_the_formula_trees():
     with torch.no_grad():
         enc.conv.bias.normal_()
         dag = enc(graphs.all())
-        enc.fast = False
-        ref = enc(trees)
+        ref = _oracle(enc, trees)
     torch.testing.assert_close(dag, ref, rtol=1e-5, atol=1e-5)
 
 
@@ -87,27 +136,36 @@ def test_gradients_reach_the_shared_layer():
     assert enc.input.weight.grad is not None
 
 
-def test_fast_path_equals_rgcnconv_forward():
+def test_encoder_equals_rgcnconv_forward():
     c = build_closure(["~p0 U (p1 & (~p2 U p3))", "~p3 U p2", "G (~p1 & ~p2)", "F (p0 | X p1)"],
                       PROPS)
     graphs = FormulaGraphs(c.formulas, PROPS)
     enc = _encoder(graphs)
     with torch.no_grad():  # non-zero bias/root so every term is exercised
         enc.conv.bias.normal_()
-    rows = np.arange(len(c))[::-1].copy()
-    for g in (graphs.all(), graphs.select(rows), _tree_tensors(c.formulas)):
-        enc.fast = True
-        fast = enc(g)
-        enc.fast = False
-        ref = enc(g)
-        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
-    # a graph whose nodes have several in-edges of one relation: the mean must match too
-    x = torch.randn(5, 64)
+        rows = np.arange(len(c))[::-1].copy()
+        for g in (graphs.all(), graphs.select(rows), _tree_tensors(c.formulas)):
+            torch.testing.assert_close(enc(g), _oracle(enc, g), rtol=1e-5, atol=1e-5)
+
+
+def test_layer_mean_aggregation_equals_rgcnconv_and_the_definition():
+    """Nodes with several in-edges of one relation: the mean per relation, plus root and bias."""
+    torch.manual_seed(0)
+    conv = RelationalConv(6, 3, num_relations=4)
+    with torch.no_grad():
+        conv.bias.normal_()
+    x = torch.randn(5, 6)
     ei = torch.tensor([[1, 2, 3, 0, 4, 4], [0, 0, 0, 0, 1, 2]])
     et = torch.tensor([1, 1, 2, 0, 3, 3])
-    g = GraphTensors(x=x, edge_index=ei, edge_type=et, root=torch.tensor([0]))
-    norm = enc._edge_norm(g, 5)
-    r, c_in, c_out = enc.conv.weight.shape
-    w = enc.conv.weight.permute(1, 0, 2).reshape(c_in, r * c_out)
-    torch.testing.assert_close(enc._conv(x, g, norm, w), enc.conv(x, ei, et), rtol=1e-5,
-                               atol=1e-5)
+    out = conv(x, ei, et)
+    expected = x @ conv.root + conv.bias
+    for i in range(5):
+        for r in range(4):
+            srcs = [int(j) for j, d, t in zip(ei[0], ei[1], et, strict=True)
+                    if int(d) == i and int(t) == r]
+            if srcs:
+                expected[i] += torch.stack([x[j] @ conv.weight[r] for j in srcs]).mean(0)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    ref = _rgcnconv()(6, 3, num_relations=4)
+    ref.load_state_dict(conv.state_dict())
+    torch.testing.assert_close(out, ref(x, ei, et), rtol=1e-5, atol=1e-5)
