@@ -11,6 +11,7 @@ from doppler_cli.commands.merge import merge_command
 from doppler_cli.commands.plan import plan_command
 from doppler_cli.commands.report import report_command
 from doppler_cli.commands.rollout import rollout_command
+from doppler_cli.commands.task_sets import tasks_command
 from doppler_cli.commands.train_critic import train_critic_command
 from doppler_cli.commands.train_diffusion import train_diffusion_command
 from doppler_cli.commands.train_regressor import train_regressor_command
@@ -20,6 +21,7 @@ COMMANDS = [
     collect_command,
     label_command,
     ltl_sample_command,
+    tasks_command,
     closure_command,
     train_diffusion_command,
     train_critic_command,

@@ -1,16 +1,52 @@
-"""Reading task files for the commands: LTL syntax errors become one-line InputErrors."""
+"""Reading task files for the commands: a path, ``-`` for stdin, or the name of a task set
+shipped with the package (``maze2d-until-test``); LTL syntax errors become one-line
+InputErrors."""
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Collection
+from pathlib import Path
 
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import LTLSyntaxError, Task, read_tasks
 
+# The shipped task sets: package data, one ``<name>.txt`` per set (data/tasks links here).
+TASKS_DIR = Path(__file__).resolve().parent.parent / "tasks"
+
+
+def shipped_task_sets() -> dict[str, Path]:
+    """The task sets shipped with the package: name (the file's stem) -> path, by name."""
+    if not TASKS_DIR.is_dir():
+        return {}
+    return {p.name[: -len(".txt")]: p for p in sorted(TASKS_DIR.glob("*.txt"))}
+
+
+def resolve_task_file(arg: str) -> str:
+    """The task file ``arg`` names: ``-`` and an existing path as they are (a path wins over a
+    name), a shipped set's name (``maze2d-until-test``, or with ``.txt``) as its path.
+
+    A bare word that is neither is an InputError listing the shipped sets; anything else that
+    looks like a path is returned as it is, for the reader to report as missing."""
+    if arg == "-" or os.path.lexists(arg):
+        return arg
+    if "/" in arg or os.sep in arg:
+        return arg
+    sets = shipped_task_sets()
+    name = arg[: -len(".txt")] if arg.endswith(".txt") else arg
+    if name in sets:
+        return str(sets[name])
+    if arg.endswith(".txt"):
+        return arg
+    known = ", ".join(sets) or "none"
+    raise InputError(f"no such task file or task set '{arg}' (shipped sets: {known})")
+
 
 def load_tasks(path: str, props: Collection[str] | None = None) -> list[Task]:
-    """The formulas of a task file (``-`` for stdin), or an InputError ``file:line:col: ...``."""
+    """The formulas of a task file (``-`` for stdin, or a shipped set's name), or an
+    InputError ``file:line:col: ...``."""
+    path = resolve_task_file(path)
     try:
         return read_tasks(path, props)
     except LTLSyntaxError as e:

@@ -10,7 +10,12 @@ from doppler_cli.artifacts.atomic import atomic_write_json, check_not_input
 from doppler_cli.artifacts.hashing import json_content_hash
 from doppler_cli.artifacts.provenance import finalize, make_provenance
 from doppler_cli.commands._options import force_option
-from doppler_cli.commands._tasks import load_tasks, natural_key, parse_props
+from doppler_cli.commands._tasks import (
+    load_tasks,
+    natural_key,
+    parse_props,
+    resolve_task_file,
+)
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import ASSIGNMENT_MODES, Closure, build_closure, propositions_of
 
@@ -55,12 +60,14 @@ def closure_command(
     """Build the progression closure cl(D) of TASK_FILES: every formula reachable by LTL
     progression under the allowed truth assignments, with the transition table
     next[formula][assignment] and the paper's step reward (+1 on reaching true, -1 on
-    reaching false). Pass the training tasks only, so test tasks stay unseen.
+    reaching false). Pass the training tasks only, so test tasks stay unseen. A task file is a
+    path, '-' for stdin, or the name of a shipped task set (see `doppler tasks`).
 
     Writes JSON (schema doppler.closure/1, see README) and prints a summary line on stdout.
     """
     if props_text and env_id:
         raise InputError("give at most one of --props and --env")
+    task_files = tuple(resolve_task_file(p) for p in task_files)  # names -> shipped files
     props = parse_props(props_text) if props_text else None
     if env_id:
         from doppler_cli.envs.registry import make
