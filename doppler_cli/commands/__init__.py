@@ -5,6 +5,7 @@ from __future__ import annotations
 from doppler_cli.commands.closure import closure_command
 from doppler_cli.commands.collect import collect_command
 from doppler_cli.commands.diff import diff_command
+from doppler_cli.commands.export import export_command
 from doppler_cli.commands.label import label_command
 from doppler_cli.commands.ltl_sample import ltl_sample_command
 from doppler_cli.commands.merge import merge_command
@@ -29,6 +30,7 @@ COMMANDS = [
     plan_command,
     rollout_command,
     merge_command,
+    export_command,
     report_command,
     diff_command,
 ]

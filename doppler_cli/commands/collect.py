@@ -102,6 +102,18 @@ def _check_part_siblings(directory: Path, shard: tuple[int, int], target: Path,
     return same
 
 
+def _check_shard_budget(shard: tuple[int, int], steps: int | None, episodes: int | None
+                        ) -> None:
+    """Refuse a shard whose share of the budget is nothing (more shards than steps)."""
+    from doppler_cli.envs.collect import shard_budget
+
+    total, unit = (steps, "steps") if steps is not None else (episodes, "episodes")
+    assert total is not None
+    if shard_budget(total, shard) == 0:
+        raise InputError(f"--shard {shard[0]}/{shard[1]}: a budget of {total} {unit} leaves "
+                         f"this shard nothing to collect (use at most {total} shards)")
+
+
 def _env_or_fail(env_id: str) -> None:
     from doppler_cli.envs.registry import known_ids
 
@@ -109,20 +121,37 @@ def _env_or_fail(env_id: str) -> None:
         raise InputError(f"unknown env '{env_id}' (known: {', '.join(known_ids())})")
 
 
-def _import(env_id: str, source: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Convert ``source`` with the importer of ``env_id``'s domain and check it fits the env."""
-    from doppler_cli.artifacts.importers import check_maze2d_layout, importer_for
+def _import(env_id: str, source: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Convert ``source`` (a file, folder or local Minari dataset id) with the converter it
+    needs and check it fits the env."""
+    from doppler_cli.artifacts.importers import check_maze2d_layout, import_source
     from doppler_cli.envs.registry import make
 
-    arrays, attrs = importer_for(domain_of(env_id))(source)
+    arrays, attrs = import_source(source, env_id)
     env = make(env_id)
     try:
+        for name, dim in (("data/obs", env.obs_dim), ("data/action", env.act_dim)):
+            if arrays[name].ndim != 2 or arrays[name].shape[1] != dim:
+                raise InputError(f"{name} has shape {arrays[name].shape}, but {env_id} has "
+                                 f"{dim} dims (check --env)", path=source)
         if domain_of(env_id) == "maze2d":
-            check_maze2d_layout(arrays["data/obs"], env, source=str(source))
+            check_maze2d_layout(arrays["data/obs"], env, source=source)
         spec = env.spec()
     finally:
         env.close()
     return arrays, {"env_id": env_id, "env_spec": spec, **attrs}
+
+
+def _import_input(source: str) -> str:
+    """The path provenance hashes for an import: a Minari id's local dataset folder."""
+    from doppler_cli.artifacts.importers import minari_data_dir
+
+    if Path(source).exists():
+        return source
+    data = minari_data_dir(source)
+    if data is None:
+        raise InputError("no such file or directory", path=source)
+    return str(data)
 
 
 @click.command("collect")
@@ -149,10 +178,11 @@ def _import(env_id: str, source: Path) -> tuple[dict[str, np.ndarray], dict[str,
 @click.option("--video", "n_video", type=click.IntRange(min=0), default=0, show_default=True,
               help="Write the first N episodes as mp4 to OUTPUT.videos/episode-000.mp4 ... "
                    "(schematic with the trajectory so far, beside the camera frame).")
-@click.option("--import", "import_path", type=click.Path(exists=True, dir_okay=True),
-              default=None, metavar="FILE",
-              help="Convert FILE instead of collecting: a D4RL maze2d HDF5 file (--env "
-                   "maze2d-*) or a Diffusion Policy PushT replay zarr (--env pusht).")
+@click.option("--import", "import_path", default=None, metavar="SOURCE",
+              help="Convert SOURCE instead of collecting: a D4RL maze2d HDF5 file (--env "
+                   "maze2d-*), a Diffusion Policy PushT replay zarr (--env pusht), what "
+                   "`doppler export` wrote (any env), or a local Minari dataset (its folder, "
+                   "or its id under MINARI_DATASETS_PATH; never downloaded).")
 @click.option("--force", is_flag=True, help="Overwrite an existing output (and its videos).")
 def collect_command(env_id: str, output: str, steps: int | None, episodes: int | None,
                     seed: int | None, shard_text: str | None, part_format: str,
@@ -162,9 +192,10 @@ def collect_command(env_id: str, output: str, steps: int | None, episodes: int |
 
     Maze2d: D4RL's noisy waypoint controller to random cells; PushT: noisy pushing mixed with
     wandering; quadruped: noisy waypoint navigation. The same --seed gives identical arrays.
-    With --import FILE, converts an existing D4RL maze2d HDF5 file or Diffusion Policy PushT
-    zarr into the same layout instead (--env says which converter and env; the file's layout
-    and, for maze2d, its positions are checked against it).
+    With --import SOURCE, converts an existing D4RL maze2d HDF5 file, Diffusion Policy PushT
+    zarr, `doppler export` output or local Minari dataset into the same layout instead (--env
+    says which env, and for native D4RL / DP files which converter; the data's layout and,
+    for maze2d, its positions are checked against it).
 
     Prints one JSON line: path, env, steps, episodes, content_hash, seconds, steps_per_s.
     """
@@ -185,6 +216,8 @@ def collect_command(env_id: str, output: str, steps: int | None, episodes: int |
         if steps is None and episodes is None:
             steps = DOMAIN_DEFAULTS[domain]["steps"]
         shard = parse_shard(shard_text) if shard_text is not None else shard_from_environment()
+        if shard is not None:
+            _check_shard_budget(shard, steps, episodes)
 
     if shard is not None:
         if is_dataset_path(out):
@@ -201,6 +234,7 @@ def collect_command(env_id: str, output: str, steps: int | None, episodes: int |
         target = out
         stale = []
     if import_path is not None:
+        import_path = _import_input(import_path)
         check_not_input(target, [import_path])  # --force must never overwrite the source
     video_dir = videos_dir(out, shard)
     # Refuse up front: a 1M-step run must not end in "exists".
@@ -211,7 +245,7 @@ def collect_command(env_id: str, output: str, steps: int | None, episodes: int |
     seed_value = state().resolve_seed(seed)
     t0 = time.perf_counter()
     if import_path is not None:
-        arrays, attrs = _import(env_id, Path(import_path))
+        arrays, attrs = _import(env_id, import_path)
         ends = arrays["meta/episode_ends"]
         starts = np.concatenate([[0], ends[:-1]])
         kept = [{"obs": arrays["data/obs"][s:e], "sim_state": arrays["data/sim_state"][s:e]}

@@ -15,6 +15,7 @@ import numpy as np
 
 from doppler_cli.envs.base import Env
 from doppler_cli.envs.registry import make, make_collector
+from doppler_cli.errors import InputError
 
 
 @dataclass
@@ -64,6 +65,9 @@ def collect(
     rng = shard_rng(seed, shard)
     cap = max_episode_steps or env.max_episode_steps
     budget = shard_budget(steps if steps is not None else episodes, shard)  # type: ignore[arg-type]
+    if budget == 0:
+        raise InputError(f"shard {shard[0]}/{shard[1]} of a budget of {steps or episodes} "
+                         "has nothing to collect (more shards than the budget)")
     parts: list[dict[str, np.ndarray]] = []
     done = 0
     while done < budget:

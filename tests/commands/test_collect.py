@@ -237,3 +237,14 @@ def test_shard_videos_stay_outside_the_parts_directory(run_cli, tmp_path):
     assert summary(r)["videos"] == [str(video)]
     assert read_video_info(video)[0] == 10
     assert [p.name for p in parts_dir.iterdir()] == ["part-0001-of-0002.zarr"]
+
+
+def test_shard_with_no_budget_is_refused(run_cli, tmp_path):
+    # 3 steps over 8 shards: shards 3..7 get nothing (their share is 3 // 8 = 0 steps).
+    r = run_cli("collect", "--env", "maze2d-medium", "--steps", "3", "--shard", "7/8",
+                "-o", tmp_path / "parts")
+    assert r.code == 2 and r.out == ""
+    assert r.err.strip().splitlines() == [
+        "doppler: error: --shard 7/8: a budget of 3 steps leaves this shard nothing to "
+        "collect (use at most 3 shards)"]
+    assert not (tmp_path / "parts").exists()
