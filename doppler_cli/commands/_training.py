@@ -1,19 +1,23 @@
 """Options and flag parsing shared by the trainer commands (``train-diffusion``,
 ``train-critic``, ``train-regressor``), so every trainer spells its run control the same way.
 
-Each decorator adds a run of options in ``--help`` order; the help texts that name a
-trainer's preset values are passed in, since the presets differ.
+The options of a trainer's settings are generated from its config dataclass
+(:func:`settings_options`, declared once in ``learn.settings`` style); the run-control
+options (``--resume``, ``--device``, ``--threads``, ``--force``, ``--seed``) are the same for
+every trainer.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import click
 
 from doppler_cli.commands._options import force_option, seed_option
 from doppler_cli.errors import InputError
+from doppler_cli.learn.settings import Setting, flag_of, parse_list, preset_note, settings_of
 
 Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 PRESET_NAMES = ("tiny", "small", "paper")
@@ -36,24 +40,37 @@ def preset_option(help: str) -> Decorator:
                         show_default=True, help=help)
 
 
-def schedule_options(*, steps: str, batch_size: str, lr: str) -> Decorator:
-    """``--steps``, ``--batch-size``, ``--lr``: preset overrides (None keeps the preset's)."""
-    return _stack(
-        click.option("--steps", type=int, default=None, help=steps),
-        click.option("--batch-size", type=int, default=None, help=batch_size),
-        click.option("--lr", type=float, default=None, help=lr),
-    )
+def _setting_option(f: dataclasses.Field, s: Setting, note: str) -> Decorator:
+    """One config field's click option (None: keep the preset's value)."""
+    text = f"{s.help} {note}".strip()
+    name = flag_of(f, s)
+    if s.kind == "switch":
+        off = s.off or "--no-" + name[2:]
+        return click.option(f"{name}/{off}", f.name, default=None, help=text)
+    if s.kind == "flag":
+        return click.option(name, f.name, is_flag=True, help=text)
+    kind: Any = {"int": int, "float": float, "str": str, "sizes": str, "dims": str}.get(s.kind)
+    if s.kind == "choice":
+        kind = click.Choice(list(s.choices))
+    return click.option(name, f.name, type=kind, default=None, help=text)
 
 
-def checkpoint_options(*, checkpoint_every: str, log_every: str) -> Decorator:
-    """``--checkpoint-every``, ``--log-every`` (preset overrides) and ``--resume``."""
-    return _stack(
-        click.option("--checkpoint-every", type=int, default=None, help=checkpoint_every),
-        click.option("--log-every", type=int, default=None, help=log_every),
-        click.option("--resume", is_flag=True,
-                     help="Continue from the training state beside the output (starts fresh "
-                          "when there is none); --steps may be raised to train longer."),
-    )
+def settings_options(config_cls: type, presets: Mapping[str, Mapping[str, Any]]) -> Decorator:
+    """The click options of every declared setting of ``config_cls`` (``learn.settings``), in
+    field order, each help text ending with the presets' values; the command receives them as
+    keyword arguments named after the fields (``learn.settings.parse_overrides``)."""
+    return _stack(*(_setting_option(f, s, preset_note(config_cls, presets, f.name))
+                    for f, s in settings_of(config_cls) if s.cli))
+
+
+def resume_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``--resume``: continue an interrupted run from its training state."""
+    return click.option(
+        "--resume", is_flag=True,
+        help="Continue from the training state beside the output (starts fresh when there is "
+             "none); --steps may be raised to train longer. Never replaces a finished output: "
+             "with an existing output it is refused unless --force, which continues from the "
+             "state when there is one (else trains a new model) and replaces the output.")(f)
 
 
 def device_options(*, threads: str) -> Decorator:
@@ -76,21 +93,11 @@ def check_threads(threads: int | None) -> None:
 
 def parse_dims(value: str | None, flag: str, example: str) -> tuple[int, ...] | None:
     """A comma-separated list of integers (``"0,1"``), None when not given; InputError naming
-    ``flag`` and an ``example`` otherwise (ranges are the caller's to check)."""
-    if value is None:
-        return None
-    try:
-        return tuple(int(v) for v in value.replace(" ", "").split(",") if v)
-    except ValueError:
-        raise InputError(f"{flag}: expected integers like {example}, got '{value}'") from None
+    ``flag`` and an ``example`` otherwise."""
+    return parse_list(value, flag, example, minimum=0)
 
 
 def parse_sizes(value: str | None, flag: str, example: str) -> tuple[int, ...] | None:
     """A comma-separated list of positive integers (``"1,2,4"``), None when not given;
     InputError naming ``flag`` and an ``example`` otherwise."""
-    sizes = parse_dims(value, flag, example)
-    if sizes is None:
-        return None
-    if not sizes or any(s < 1 for s in sizes):
-        raise InputError(f"{flag}: expected positive integers like {example}, got '{value}'")
-    return sizes
+    return parse_list(value, flag, example, minimum=1)

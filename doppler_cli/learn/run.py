@@ -6,7 +6,6 @@ What a training run does besides its steps, the same way in every trainer:
 - :func:`distributed` (:class:`Dist`, on :func:`doppler_cli.runtime.resolve_device`),
   :func:`local_batch`, :func:`ddp_wrap`, :func:`agree`, :func:`barrier`: where the run
   computes, and the torchrun process group under DDP;
-- :func:`apply_preset` and the ``check_*`` validators: a preset with its overrides;
 - :class:`TrainingInterrupted`, :class:`StateSaves` (with ``runtime.StopSignals``):
   SIGTERM/SIGINT stop at a step boundary after the state is saved (exit 128 + signal);
   states are saved on a cadence and at the end; :func:`check_finite_loss` names the last
@@ -16,7 +15,8 @@ What a training run does besides its steps, the same way in every trainer:
   ``check_state_*`` / :func:`check_same_run` refusals: the ``--resume`` training state and
   what it must share with the run that continues it;
 
-The trainers keep what differs: their configs, models, batches and losses.
+The frame that calls them in order is :func:`doppler_cli.learn.loop.run`; the settings and
+presets are :mod:`doppler_cli.learn.settings`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,15 +65,28 @@ class RunPaths:
                    out.with_name(stem + ".preview.png"))
 
     def refuse_existing(self, *, resume: bool, force: bool, preview: bool = False) -> None:
-        """Refuse (InputError) before any work: an existing output or another run's state
-        (unless ``resume`` or ``force``), and with ``preview`` an existing preview."""
+        """Refuse (InputError) before any work: without ``resume``, an existing output or
+        another run's state; with ``resume``, an existing output (a finished model is never
+        replaced by a resume: with its state, ``--force`` continues it from there, without
+        one ``--force`` trains a new model over it); with ``preview`` an existing preview.
+        ``force`` allows them all."""
+        if force:
+            return
+        if resume and self.output.exists():
+            if self.state.exists():
+                raise InputError("exists: that run is finished (--resume never replaces a "
+                                 "finished model; add --force to continue it from "
+                                 f"{self.state.name} and replace it)", path=str(self.output))
+            raise InputError(f"exists, and there is no training state {self.state.name} "
+                             "beside it to resume (--resume never replaces a finished model; "
+                             "use --force to train a new one over it)", path=str(self.output))
         if not resume:
             for p in (self.output, self.state):
-                if p.exists() and not force:
+                if p.exists():
                     hint = (" (use --resume to continue that run, or --force)" if p == self.state
                             else " (use --force to overwrite)")
                     raise InputError("exists" + hint, path=str(p))
-        if preview and self.preview.exists() and not (force or resume):
+        if preview and self.preview.exists() and not resume:
             raise InputError("exists (use --force to overwrite)", path=str(self.preview))
 
 
@@ -151,48 +164,6 @@ def barrier(dd: Dist) -> None:
     """Wait for every process (rank 0 writes the outputs while the others wait)."""
     if dd.enabled:
         dist.barrier()
-
-
-# -- configuration ------------------------------------------------------------------------------
-def apply_preset(presets: Mapping[str, Mapping[str, Any]], preset: str,
-                 overrides: Mapping[str, Any] | None, fields: Mapping[str, Any],
-                 what: str = "training") -> dict[str, Any]:
-    """The preset's values with the non-None ``overrides`` applied (keys must be in
-    ``fields``, the config dataclass's fields); InputError for an unknown preset or key."""
-    if preset not in presets:
-        raise InputError(f"unknown preset '{preset}' (known: {', '.join(presets)})")
-    values = dict(presets[preset])
-    for key, value in (overrides or {}).items():
-        if value is None:
-            continue
-        if key not in fields:
-            raise InputError(f"unknown {what} setting '{key}'")
-        values[key] = value
-    return values
-
-
-def flag(name: str) -> str:
-    """The CLI flag of a config field: ``batch_size`` -> ``--batch-size``."""
-    return "--" + name.replace("_", "-")
-
-
-def check_at_least(cfg: Any, names: Sequence[str], minimum: int) -> None:
-    """InputError naming the first of the fields ``names`` below ``minimum``."""
-    for name in names:
-        if getattr(cfg, name) < minimum:
-            raise InputError(f"{flag(name)} must be >= {minimum}, got {getattr(cfg, name)}")
-
-
-def check_lr(lr: float) -> None:
-    """InputError unless the learning rate is a positive finite number."""
-    if not (lr > 0 and math.isfinite(lr)):
-        raise InputError(f"--lr must be a positive number, got {lr}")
-
-
-def check_holdout(holdout: float) -> None:
-    """InputError unless the held-out fraction of episodes is in [0, 1)."""
-    if not 0.0 <= holdout < 1.0:
-        raise InputError(f"--holdout must be in [0, 1), got {holdout}")
 
 
 # -- signals ------------------------------------------------------------------------------------

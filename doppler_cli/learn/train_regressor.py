@@ -32,10 +32,7 @@ DDP): the regressor is small next to the plan model.
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import os
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,11 +43,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from doppler_cli.artifacts import make_provenance
-from doppler_cli.console import log, progress
+from doppler_cli.console import log
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import Closure, verdict
-from doppler_cli.models.checkpoint import save_torch_atomic
 from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.regressor import (
@@ -60,26 +55,12 @@ from doppler_cli.models.regressor import (
     save_regressor,
 )
 from doppler_cli.models.rgcn import FormulaGraphs
-from doppler_cli.runtime import StopSignals, key_generator, resolve_device, set_threads
+from doppler_cli.runtime import key_generator
 
-from .run import (
-    Metrics,
-    RunPaths,
-    StateSaves,
-    apply_preset,
-    check_at_least,
-    check_finite_loss,
-    check_holdout,
-    check_lr,
-    check_same_run,
-    check_state_format,
-    check_state_inputs,
-    cpu_state,
-    open_state,
-    restore_progress,
-    state_payload,
-)
-from .train_critic import CriticData, check_inputs, split_episodes
+from .data import LabelledData, check_inputs, split_episodes
+from .loop import Done, RunOptions, Tick, Trainer, run
+from .regressor_config import PRESETS, RegressorTrainConfig, resolve_config
+from .run import Dist, check_same_run, check_state_format, check_state_inputs, cpu_state
 from .transitions import progress_windows, window_assignments
 from .windows import masked_window_starts, transitions
 
@@ -100,76 +81,6 @@ TRAIN_FORMAT = "doppler.regressor-train/1"
 _TAG_STEP, _TAG_EVAL = 10, 11
 LABEL_DEFINITION = ("verdict(phi progressed on the labels of window rows 1..H-1, final=True) "
                     "== satisfied (learn.train_regressor)")
-
-
-# -- configuration ------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RegressorTrainConfig:
-    """A preset with its overrides applied."""
-
-    batch_size: int
-    lr: float
-    steps: int
-    dim: int
-    dim_mults: tuple[int, ...]
-    hidden: int
-    checkpoint_every: int
-    log_every: int
-    eval_pairs: int
-    candidates: int = 4
-    balance: bool = True
-    gnn_hidden: int = 32
-    gnn_layers: int = 8
-    kernel_size: int = 5
-    holdout: float = 0.05
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["dim_mults"] = list(self.dim_mults)
-        return d
-
-    def model_config(self, plan: OptionDiffusion, propositions: Sequence[str]
-                     ) -> RegressorConfig:
-        pc = plan.config
-        return RegressorConfig(obs_dim=pc.obs_dim, act_dim=pc.act_dim, horizon=pc.horizon,
-                               n_diffusion_steps=pc.n_diffusion_steps,
-                               propositions=tuple(propositions), dim=self.dim,
-                               dim_mults=self.dim_mults, kernel_size=self.kernel_size,
-                               hidden=self.hidden, gnn_hidden=self.gnn_hidden,
-                               gnn_layers=self.gnn_layers)
-
-
-PRESETS: dict[str, dict[str, Any]] = {
-    # Seconds, for tests: two levels of width 8.
-    "tiny": dict(batch_size=32, lr=1e-3, steps=200, dim=8, dim_mults=(1, 2), hidden=64,
-                 checkpoint_every=100, log_every=10, eval_pairs=256),
-    # The 2-core CPU default: LTLDoG's encoder shape (four down-sampling levels) at a quarter
-    # of its width. The encoder's convolutions are nearly all of a step's cost (measured for
-    # 128 windows of 384 steps, one thread on a loaded 2-core machine: 1.3 s at dim 16, 0.64 s
-    # at dim 8), so width is what the CPU budget buys. lr and steps are not tuned.
-    "small": dict(batch_size=128, lr=1e-3, steps=3000, dim=8, dim_mults=(1, 2, 4, 8),
-                  hidden=256, checkpoint_every=500, log_every=100, eval_pairs=1024),
-    # LTLDoG's regressor scale (dim 32, batch 512, lr 2e-4, 125k steps): for a GPU.
-    "paper": dict(batch_size=512, lr=2e-4, steps=125_000, dim=32, dim_mults=(1, 2, 4, 8),
-                  hidden=512, checkpoint_every=5000, log_every=100, eval_pairs=2048),
-}
-
-
-def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
-                   ) -> RegressorTrainConfig:
-    """The preset's values with the non-None ``overrides`` applied; InputError when invalid."""
-    values = apply_preset(PRESETS, preset, overrides, RegressorTrainConfig.__dataclass_fields__,
-                          "regressor training")
-    values["dim_mults"] = tuple(int(m) for m in values["dim_mults"])
-    cfg = RegressorTrainConfig(**values)
-    check_at_least(cfg, ("batch_size", "steps", "dim", "hidden", "checkpoint_every",
-                         "log_every", "candidates", "gnn_hidden", "gnn_layers"), 1)
-    check_at_least(cfg, ("eval_pairs",), 0)
-    check_lr(cfg.lr)
-    check_holdout(cfg.holdout)
-    if cfg.dim % 8:
-        raise InputError(f"--dim must be a multiple of 8 (GroupNorm groups), got {cfg.dim}")
-    return cfg
 
 
 # -- labels -------------------------------------------------------------------------------------
@@ -244,18 +155,7 @@ def evaluate(model: SatisfactionRegressor, plan: OptionDiffusion, graphs: Any, p
     return out
 
 
-# -- state files --------------------------------------------------------------------------------
-def _state_payload(*, step: int, model: SatisfactionRegressor, opt: torch.optim.Optimizer,
-                   config: RegressorTrainConfig, seed: int, inputs: Mapping[str, Any],
-                   elapsed: float, last: Mapping[str, Any]) -> dict[str, Any]:
-    # One process (no DDP): no world_size.
-    return state_payload(
-        format=TRAIN_FORMAT, step=step, seed=seed, world=None, body={
-            "model_config": model.config.to_dict(), "train_config": config.to_dict(),
-            "inputs": dict(inputs), "model": cpu_state(model),
-        }, optimizer=opt, elapsed=elapsed, last=("last", dict(last)))
-
-
+# -- the trainer --------------------------------------------------------------------------------
 def _check_resumable(state: Mapping[str, Any], *, path: Path, config: RegressorTrainConfig,
                      model_config: RegressorConfig, inputs: Mapping[str, Any], seed: int) -> None:
     """Refuse (InputError) a training state of another run."""
@@ -266,9 +166,177 @@ def _check_resumable(state: Mapping[str, Any], *, path: Path, config: RegressorT
                    model_config=model_config.to_dict(), model_what="regressor", seed=seed)
 
 
-# -- the loop -----------------------------------------------------------------------------------
+class RegressorTrainer(Trainer):
+    """train-regressor's part of the frame (one process: the regressor is small)."""
+
+    name = "train-regressor"
+    loss_name = "BCE loss"
+    state_format = TRAIN_FORMAT
+    columns = (("loss", "loss {task.fields[loss]}"), ("acc", "acc {task.fields[acc]}"))
+    ddp = False
+
+    def __init__(self, data: LabelledData, closure: Closure, plan: OptionDiffusion,
+                 config: RegressorTrainConfig, *, plan_hash: str | None,
+                 env_spec: Mapping[str, Any] | None, inputs: Mapping[str, Any] | None,
+                 seed: int, closure_path: str) -> None:
+        self.data, self.closure, self.plan, self.config = data, closure, plan, config
+        self.plan_hash, self.env_spec = plan_hash, env_spec
+        self.horizon = horizon = plan.config.horizon
+        dataset_path = data.base.paths[0]
+        self.assign = check_inputs(data, closure, closure_path=closure_path,
+                                   dataset_path=dataset_path)
+        train_eps, held_eps = split_episodes(data.episode_ends, config.holdout, seed)
+        self.train_starts = masked_window_starts(data.episode_ends, train_eps, horizon)
+        self.held_starts = masked_window_starts(data.episode_ends, held_eps, horizon)
+        if len(self.train_starts) == 0:
+            raise InputError(f"no training episode has {horizon} steps for one window of the "
+                             f"plan model's horizon", path=dataset_path)
+        self.inputs = dict(inputs or {"dataset_hash": data.base.content_hash,
+                                      "plan_hash": plan_hash})
+        self.last: dict[str, Any] = {}
+        self.recent_pos: list[float] = []
+
+    def build(self, dd: Dist, batch: int, seed: int) -> None:
+        self.dev, self.seed = dd.device, seed
+        self.plan = self.plan.to(dd.device).eval()
+        self.model_cfg = self.config.model_config(self.plan, self.closure.propositions)
+        self.model = self.module = SatisfactionRegressor(self.model_cfg, LimitsNormalizer
+                                                         .from_state(self.plan.normalizer
+                                                                     .to_state())).to(dd.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
+                                          foreach=True)
+
+    def load(self, state: Mapping[str, Any], where: Path, dd: Dist, seed: int) -> None:
+        _check_resumable(state, path=where, config=self.config, model_config=self.model_cfg,
+                         inputs=self.inputs, seed=seed)
+        self.model.load_state_dict(state["model"])
+        self.last = dict(state.get("last") or {})
+
+    def windows(self, starts: np.ndarray) -> Tensor:
+        rows = torch.as_tensor(starts, device=self.dev)[:, None] + self.offsets
+        return self.data_n[rows].transpose(1, 2).contiguous()
+
+    def prepare(self, dd: Dist, step: int, seed: int) -> None:
+        closure, config, dev, horizon = self.closure, self.config, self.dev, self.horizon
+        self.satisfied = satisfied = final_satisfied(closure)
+        self.pool = pool = np.nonzero(~closure.terminal)[0]
+        self.graphs = FormulaGraphs(closure.formulas, closure.propositions, device=dev).all()
+        # Windows in the plan model's units, channels layout: (T, D) rows gathered per batch.
+        self.data_n = self.plan.normalizer.normalize(torch.as_tensor(
+            transitions(self.data.obs, self.data.action)).to(dev))
+        self.offsets = torch.arange(horizon, device=dev)
+        # Prevalence of satisfaction among random pairs (what balancing corrects).
+        probe = np.random.default_rng(np.random.SeedSequence([seed, _TAG_EVAL, 1]))
+        pw = self.train_starts[probe.integers(0, len(self.train_starts), 4096)]
+        self.positive_rate = float(window_labels(
+            closure, self.assign, pw, pool[probe.integers(0, len(pool), 4096)], horizon,
+            satisfied).mean())
+        self.held: _Pairs | None = None
+        held_starts = self.held_starts
+        if config.eval_pairs and len(held_starts):
+            rng = np.random.default_rng(np.random.SeedSequence([seed, _TAG_EVAL]))
+            n_cand = max(8 * config.eval_pairs, 4096)
+            w = held_starts[rng.integers(0, len(held_starts), n_cand)]
+            f = pool[rng.integers(0, len(pool), n_cand)]
+            lab = window_labels(closure, self.assign, w, f, horizon, satisfied)
+            pick = balanced_pick(lab, min(config.eval_pairs, n_cand),
+                                 key_generator(seed, _TAG_EVAL, 2))
+            x0 = self.windows(w[pick])
+            noise = torch.randn(x0.shape, generator=key_generator(seed, _TAG_EVAL, 3)).to(dev)
+            self.held = _Pairs(x0=x0, formulas=torch.as_tensor(f[pick], device=dev),
+                               labels=torch.as_tensor(lab[pick], device=dev), noise=noise)
+        log(f"train-regressor: {len(self.train_starts)} training windows of {horizon} steps, "
+            f"{len(pool)} formulas, {self.positive_rate:.1%} of random pairs satisfied"
+            + (" (balanced batches)" if config.balance else ""))
+
+    def provenance_config(self, dd: Dist) -> dict[str, Any]:
+        return {"train": self.config.to_dict(), "regressor": self.model_cfg.to_dict(),
+                "device": dd.device.type, "inputs": self.inputs}
+
+    def step(self, step: int) -> torch.Tensor:
+        config, dev, plan, b = self.config, self.dev, self.plan, self.config.batch_size
+        gen = key_generator(self.seed, _TAG_STEP, step)
+        n_cand = b * config.candidates
+        w = self.train_starts[torch.randint(len(self.train_starts), (n_cand,), generator=gen
+                                            ).numpy()]
+        f = self.pool[torch.randint(len(self.pool), (n_cand,), generator=gen).numpy()]
+        lab = window_labels(self.closure, self.assign, w, f, self.horizon, self.satisfied)
+        self.recent_pos.append(float(lab.mean()))
+        pick = balanced_pick(lab, b, gen) if config.balance else np.arange(b)
+        x0 = self.windows(w[pick])
+        t = torch.randint(plan.n_steps, (b,), generator=gen).to(dev)
+        noise = torch.randn(x0.shape, generator=gen).to(dev)
+        self.y = torch.as_tensor(lab[pick], dtype=torch.float32, device=dev)
+        logit = self.net(noisy(plan, x0, t, noise), t, self.graphs,
+                         torch.as_tensor(f[pick], device=dev))
+        loss = F.binary_cross_entropy_with_logits(logit, self.y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.logit = logit
+        return loss
+
+    def observe(self, tick: Tick) -> None:
+        self.acc = float(((self.logit.detach() > 0) == (self.y > 0.5)).float().mean())
+
+    def fields(self, tick: Tick) -> dict[str, str]:
+        return {"loss": f"{tick.value:.4f}", "acc": f"{self.acc:.2f}"}
+
+    def record(self, tick: Tick) -> dict[str, Any]:
+        self.last = {
+            "step": tick.step, "loss": tick.value, "loss_mean": tick.mean,
+            "train_acc": self.acc, "batch_pos_frac": float(self.y.mean()),
+            "candidate_pos_frac": sum(self.recent_pos) / len(self.recent_pos),
+            "pairs_per_s": tick.rate,
+            "elapsed_s": tick.elapsed_total,
+        }
+        if self.held is not None:
+            self.last.update(evaluate(self.model, self.plan, self.graphs, self.held))
+        self.recent_pos = []
+        return self.last
+
+    def state_body(self) -> dict[str, Any]:
+        # One process (no DDP): no world_size.
+        return {"model_config": self.model.config.to_dict(),
+                "train_config": self.config.to_dict(), "inputs": dict(self.inputs),
+                "model": cpu_state(self.model)}
+
+    def state_last(self) -> tuple[str, Any]:
+        return ("last", dict(self.last))
+
+    def finish(self, done: Done) -> dict[str, Any]:
+        config, data, held, last, paths = self.config, self.data, self.held, self.last, \
+            done.paths
+        final = evaluate(self.model, self.plan, self.graphs, held) if held is not None else {}
+        training = {
+            "steps": done.step, "seed": done.seed, "batch_size": config.batch_size,
+            "final_loss": last.get("loss"), "positive_rate": self.positive_rate,
+            "balanced": config.balance, "label": LABEL_DEFINITION, "inputs": self.inputs,
+            "closure_formulas": len(self.closure),
+            "eval_pairs": len(held.labels) if held else 0, **final,
+        }
+        pc = self.plan.config
+        payload = regressor_payload(
+            self.model, env_id=data.base.env_id, env_spec=self.env_spec or data.base.env_spec,
+            plan={"content_hash": self.plan_hash, "horizon": pc.horizon,
+                  "n_diffusion_steps": pc.n_diffusion_steps},
+            training=training, provenance=done.provenance)
+        save_regressor(paths.output, payload, force=done.replace)
+        return {
+            "output": str(paths.output), "content_hash": payload["content_hash"],
+            "env_id": data.base.env_id, "steps": done.step, "horizon": pc.horizon,
+            "final_loss": last.get("loss"), "train_acc": last.get("train_acc"),
+            "positive_rate": round(self.positive_rate, 4),
+            "pairs_per_s": round(done.rate_of * config.batch_size, 1),
+            "elapsed_s": round(done.elapsed, 2),
+            "params": sum(p.numel() for p in self.model.parameters()),
+            "device": done.dist.device.type,
+            "state": str(paths.state), "metrics": str(paths.metrics), **final,
+        }
+
+
 def train(
-    data: CriticData,
+    data: LabelledData,
     closure: Closure,
     plan: OptionDiffusion,
     config: RegressorTrainConfig,
@@ -292,176 +360,15 @@ def train(
 
     ``plan_hash`` (the plan checkpoint's content hash) is recorded so the planner can refuse
     another plan model; ``inputs`` are the content hashes a resume must match. Raises
-    InputError for bad input, WorkError when the loss goes non-finite, TrainingInterrupted on
-    SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU threads.
+    InputError for bad input, WorkError when the loss goes non-finite or a write fails,
+    TrainingInterrupted on SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU
+    threads.
     """
-    paths = RunPaths.of(output)
-    horizon = plan.config.horizon
-    dataset_path = data.base.paths[0]
-    assign = check_inputs(data, closure, closure_path=closure_path, dataset_path=dataset_path)
-    train_eps, held_eps = split_episodes(data.episode_ends, config.holdout, seed)
-    train_starts = masked_window_starts(data.episode_ends, train_eps, horizon)
-    held_starts = masked_window_starts(data.episode_ends, held_eps, horizon)
-    if len(train_starts) == 0:
-        raise InputError(f"no training episode has {horizon} steps for one window of the plan "
-                         f"model's horizon", path=dataset_path)
-    paths.refuse_existing(resume=resume, force=force)
-    inputs = dict(inputs or {"dataset_hash": data.base.content_hash, "plan_hash": plan_hash})
-    dev = resolve_device(device)
-    set_threads(threads)
-
-    plan = plan.to(dev).eval()
-    model_cfg = config.model_config(plan, closure.propositions)
-    torch.manual_seed(seed)  # initial weights: a function of the seed only
-    model = SatisfactionRegressor(model_cfg, LimitsNormalizer.from_state(
-        plan.normalizer.to_state())).to(dev)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
-    step, elapsed_before = 0, 0.0
-    last: dict[str, Any] = {}
-    state_obj = open_state(paths, resume=resume)
-    if state_obj is not None:
-        _check_resumable(state_obj, path=paths.state, config=config, model_config=model_cfg,
-                         inputs=inputs, seed=seed)
-        model.load_state_dict(state_obj["model"])
-        last = dict(state_obj.get("last") or {})
-        step, elapsed_before = restore_progress(state_obj, opt, paths)
-
-    satisfied = final_satisfied(closure)
-    pool = np.nonzero(~closure.terminal)[0]
-    graphs = FormulaGraphs(closure.formulas, closure.propositions, device=dev).all()
-    # Windows in the plan model's units, channels layout: (T, D) rows gathered per batch.
-    data_n = plan.normalizer.normalize(torch.as_tensor(
-        transitions(data.obs, data.action)).to(dev))
-    offsets = torch.arange(horizon, device=dev)
-
-    def windows(starts: np.ndarray) -> Tensor:
-        rows = torch.as_tensor(starts, device=dev)[:, None] + offsets
-        return data_n[rows].transpose(1, 2).contiguous()
-
-    # Prevalence of satisfaction among random pairs (what balancing corrects).
-    probe = np.random.default_rng(np.random.SeedSequence([seed, _TAG_EVAL, 1]))
-    pw = train_starts[probe.integers(0, len(train_starts), 4096)]
-    positive_rate = float(window_labels(closure, assign, pw,
-                                        pool[probe.integers(0, len(pool), 4096)], horizon,
-                                        satisfied).mean())
-    held: _Pairs | None = None
-    if config.eval_pairs and len(held_starts):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, _TAG_EVAL]))
-        n_cand = max(8 * config.eval_pairs, 4096)
-        w = held_starts[rng.integers(0, len(held_starts), n_cand)]
-        f = pool[rng.integers(0, len(pool), n_cand)]
-        lab = window_labels(closure, assign, w, f, horizon, satisfied)
-        pick = balanced_pick(lab, min(config.eval_pairs, n_cand),
-                             key_generator(seed, _TAG_EVAL, 2))
-        x0 = windows(w[pick])
-        held = _Pairs(x0=x0, formulas=torch.as_tensor(f[pick], device=dev),
-                      labels=torch.as_tensor(lab[pick], device=dev),
-                      noise=torch.randn(x0.shape, generator=key_generator(seed, _TAG_EVAL, 3)
-                                        ).to(dev))
-    log(f"train-regressor: {len(train_starts)} training windows of {horizon} steps, "
-        f"{len(pool)} formulas, {positive_rate:.1%} of random pairs satisfied"
-        + (" (balanced batches)" if config.balance else ""))
-
-    provenance = make_provenance(
-        argv=argv, seed=seed,
-        config={"train": config.to_dict(), "regressor": model_cfg.to_dict(),
-                "device": dev.type, "inputs": inputs},
-        inputs=list(input_paths))
-    metrics = Metrics(paths.metrics, provenance, step if state_obj else None)
-    t_start = time.perf_counter()
-    first_step = step
-    recent: list[float] = []
-    cand_pos: list[float] = []
-    bar = None
-    if show_progress:
-        from rich.progress import TextColumn
-
-        bar = progress(TextColumn("loss {task.fields[loss]}"),
-                       TextColumn("acc {task.fields[acc]}"))
-
-    def save_state() -> None:
-        save_torch_atomic(paths.state, _state_payload(
-            step=step, model=model, opt=opt, config=config, seed=seed, inputs=inputs,
-            elapsed=elapsed_before + time.perf_counter() - t_start, last=last), force=True)
-
-    saves = StateSaves(save_state, paths.state, every=config.checkpoint_every,
-                       steps=config.steps, resumed_at=step if state_obj else None)
-
-    try:
-        with StopSignals() as stop, (bar or contextlib.nullcontext()):
-            task = bar.add_task("train-regressor", total=config.steps, completed=step,
-                                loss="-", acc="-") if bar is not None else None
-            model.train()
-            b = config.batch_size
-            while step < config.steps:
-                gen = key_generator(seed, _TAG_STEP, step)
-                n_cand = b * config.candidates
-                w = train_starts[torch.randint(len(train_starts), (n_cand,), generator=gen
-                                               ).numpy()]
-                f = pool[torch.randint(len(pool), (n_cand,), generator=gen).numpy()]
-                lab = window_labels(closure, assign, w, f, horizon, satisfied)
-                cand_pos.append(float(lab.mean()))
-                pick = balanced_pick(lab, b, gen) if config.balance else np.arange(b)
-                x0 = windows(w[pick])
-                t = torch.randint(plan.n_steps, (b,), generator=gen).to(dev)
-                noise = torch.randn(x0.shape, generator=gen).to(dev)
-                y = torch.as_tensor(lab[pick], dtype=torch.float32, device=dev)
-                logit = model(noisy(plan, x0, t, noise), t, graphs,
-                              torch.as_tensor(f[pick], device=dev))
-                loss = F.binary_cross_entropy_with_logits(logit, y)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                step += 1
-                value = float(loss.detach())
-                check_finite_loss(value, step=step, what="BCE loss", state=paths.state,
-                                  last_good=saves.last_good)
-                recent.append(value)
-                acc = float(((logit.detach() > 0) == (y > 0.5)).float().mean())
-                if bar is not None and task is not None:
-                    bar.update(task, completed=step, loss=f"{value:.4f}", acc=f"{acc:.2f}")
-                if step % config.log_every == 0 or step == config.steps:
-                    elapsed = time.perf_counter() - t_start
-                    last = {
-                        "step": step, "loss": value, "loss_mean": sum(recent) / len(recent),
-                        "train_acc": acc, "batch_pos_frac": float(y.mean()),
-                        "candidate_pos_frac": sum(cand_pos) / len(cand_pos),
-                        "pairs_per_s": (step - first_step) * b / max(elapsed, 1e-9),
-                        "elapsed_s": elapsed_before + elapsed,
-                    }
-                    if held is not None:
-                        last.update(evaluate(model, plan, graphs, held))
-                    metrics.write(last)
-                    recent, cand_pos = [], []
-                saves.after_step(step, stopping=stop.signum is not None, signum=stop.signum)
-            saves.finish(step)
-    finally:
-        metrics.close()
-
-    elapsed = time.perf_counter() - t_start
-    final = evaluate(model, plan, graphs, held) if held is not None else {}
-    training = {
-        "steps": step, "seed": seed, "batch_size": config.batch_size,
-        "final_loss": last.get("loss"), "positive_rate": positive_rate,
-        "balanced": config.balance, "label": LABEL_DEFINITION, "inputs": inputs,
-        "closure_formulas": len(closure), "eval_pairs": len(held.labels) if held else 0,
-        **final,
-    }
-    pc = plan.config
-    payload = regressor_payload(
-        model, env_id=data.base.env_id, env_spec=env_spec or data.base.env_spec,
-        plan={"content_hash": plan_hash, "horizon": pc.horizon,
-              "n_diffusion_steps": pc.n_diffusion_steps},
-        training=training, provenance=provenance)
-    save_regressor(paths.output, payload, force=force or resume)
-    pps = (step - first_step) * config.batch_size / elapsed if step > first_step else 0.0
-    return {
-        "output": str(paths.output), "content_hash": payload["content_hash"],
-        "env_id": data.base.env_id, "steps": step, "horizon": pc.horizon,
-        "final_loss": last.get("loss"), "train_acc": last.get("train_acc"),
-        "positive_rate": round(positive_rate, 4), "pairs_per_s": round(pps, 1),
-        "elapsed_s": round(elapsed, 2),
-        "params": sum(p.numel() for p in model.parameters()), "device": dev.type,
-        "state": str(paths.state), "metrics": str(paths.metrics), **final,
-    }
-
+    trainer = RegressorTrainer(data, closure, plan, config, plan_hash=plan_hash,
+                               env_spec=env_spec, inputs=inputs, seed=seed,
+                               closure_path=closure_path)
+    summary = run(trainer, RunOptions(output=output, seed=seed, device=device, resume=resume,
+                                      force=force, threads=threads, argv=argv,
+                                      show_progress=show_progress, input_paths=input_paths))
+    assert summary is not None  # one process: always rank 0
+    return summary

@@ -84,7 +84,8 @@ def test_resume_continues_the_same_loss_curve(run_cli, maze_zarr, tmp_path):
     split = tmp_path / "split" / "d.pt"
     r1 = run_cli("train-diffusion", maze_zarr, "-o", split, *common, "--steps", "8")
     assert r1.code == 0, r1.err
-    r2 = run_cli("train-diffusion", maze_zarr, "-o", split, *common, "--steps", "16", "--resume")
+    r2 = run_cli("train-diffusion", maze_zarr, "-o", split, *common, "--steps", "16", "--resume",
+                 "--force")
     assert r2.code == 0, r2.err
     a = _metrics(straight.with_name("d.metrics.jsonl"))
     b = _metrics(split.with_name("d.metrics.jsonl"))
@@ -93,7 +94,7 @@ def test_resume_continues_the_same_loss_curve(run_cli, maze_zarr, tmp_path):
     assert _one_json_line(r.out)["content_hash"] == _one_json_line(r2.out)["content_hash"]
     # Settings other than the step budget may not change on resume.
     bad = run_cli("train-diffusion", maze_zarr, "-o", split, *common, "--steps", "20",
-                  "--resume", "--lr", "0.01")
+                  "--resume", "--force", "--lr", "0.01")
     assert bad.code == 2 and "cannot resume with different settings" in _one_error_line(bad.err)
 
 
@@ -102,13 +103,13 @@ def test_resume_refuses_another_env_or_obs_size(run_cli, maze_zarr, maze_collect
     assert run_cli("train-diffusion", maze_zarr, "-o", out, *TINY, "--steps", "4").code == 0
     other = tmp_path / "large.zarr"
     write_dataset(other, maze_collected.arrays, {**maze_collected.attrs, "env_id": "maze2d-large"})
-    r = run_cli("train-diffusion", other, "-o", out, *TINY, "--steps", "8", "--resume")
+    r = run_cli("train-diffusion", other, "-o", out, *TINY, "--steps", "8", "--resume", "--force")
     assert r.code == 2 and "training state is for env 'maze2d-medium'" in _one_error_line(r.err)
     arrays = dict(maze_collected.arrays)
     arrays["data/obs"] = np.concatenate([arrays["data/obs"], arrays["data/obs"][:, :1]], 1)
     wide = tmp_path / "wide.zarr"
     write_dataset(wide, arrays, maze_collected.attrs)
-    r = run_cli("train-diffusion", wide, "-o", out, *TINY, "--steps", "8", "--resume")
+    r = run_cli("train-diffusion", wide, "-o", out, *TINY, "--steps", "8", "--resume", "--force")
     assert r.code == 2 and "obs/act dims 4/2" in _one_error_line(r.err)
 
 

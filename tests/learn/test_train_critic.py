@@ -211,7 +211,10 @@ def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
     # the same seed gives the same critic; resuming past the end trains on from the state
     res = run_cli(*_args(d, "b.pt", "--seed", "1", "--steps", "8"))
     assert res.code == 0, res.err
+    # b.pt is finished: --resume alone refuses to replace it, --force continues from its state
     res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume"))
+    assert_one_line_error(res, "that run is finished", "b.pt")
+    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume", "--force"))
     assert res.code == 0, res.err
     a, b = load_critic(d / "a.pt"), load_critic(d / "b.pt")
     for key, value in a.critic.state_dict().items():  # bit for bit

@@ -117,6 +117,8 @@ def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
     # stopped at 8, then resumed to 12: the same regressor, bit for bit, and the same hash
     assert run_cli(*_args(d, "b.pt", "--seed", "1", "--steps", "8")).code == 0
     res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume"))
+    assert_one_line_error(res, "that run is finished", "b.pt")
+    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume", "--force"))
     assert res.code == 0, res.err
     a, b = load_regressor(d / "a.pt"), load_regressor(d / "b.pt")
     for key, value in a.model.state_dict().items():
@@ -129,7 +131,7 @@ def test_cli_trains_resumes_and_is_deterministic(maze_inputs, run_cli):
     res = run_cli(*_args(d, "c.pt", "--seed", "2"))
     assert res.code == 2 and "exists" in res.err
     # a resume with other settings is refused, naming the setting
-    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume", "--lr", "0.1"))
+    res = run_cli(*_args(d, "b.pt", "--seed", "1", "--resume", "--force", "--lr", "0.1"))
     assert res.code == 2 and "lr" in res.err and "b.train.pt" in res.err
 
 
