@@ -137,6 +137,8 @@ class Dataset:
         self._require(name)
         try:
             arr = self._reader.read(name)
+        except InputError:
+            raise  # already one line naming the file (a damaged chunk)
         except Exception as exc:
             raise _unreadable(self.path, exc) from exc
         if name in self._text:
