@@ -1,0 +1,108 @@
+"""Results as data: one row per episode and mode, the table every reported number is made from.
+
+``episodes.csv`` (written by ``doppler report`` beside ``summary.json``; DESIGN §3.6) has the
+columns :data:`COLUMNS`:
+
+* ``env, method, label, condition`` -- the group (``label`` names non-default settings);
+* ``seed, split, task, formula, start`` -- the episode (``start`` is the start index, identical
+  across methods, so rows of two methods with the same ``(seed, task, start)`` are paired);
+* ``mode`` -- ``plan`` (the imagined plan, judged by the planner) or ``rollout`` (the
+  simulator);
+* ``verdict`` -- ``satisfied``; ``violated`` when the formula progressed to false; ``open``
+  when the episode ended with the formula still undecided (it does not count as satisfied);
+* ``steps`` -- env steps of the episode.
+
+Rows are sorted by every column before ``mode``, so two reports over the same episodes give
+the same bytes whatever order their inputs came in.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+from .metrics import Group
+
+__all__ = ["COLUMNS", "episode_rows", "read_episodes", "satisfaction_table", "write_episodes"]
+
+COLUMNS = ("env", "method", "label", "condition", "seed", "split", "task", "formula", "start",
+           "mode", "verdict", "steps")
+
+
+def _verdict(verdict: str, end: str) -> str:
+    if verdict == "satisfied":
+        return "satisfied"
+    return "violated" if end == "false" else "open"
+
+
+def episode_rows(groups: Iterable[Group]) -> list[dict[str, Any]]:
+    """The rows of every counted episode of ``groups`` (plan rows only where the results
+    carry the plan's outcome)."""
+    rows: list[dict[str, Any]] = []
+    for g in groups:
+        for rs, i in g.sources:
+            m = rs.meta
+            base = {"env": g.env_id, "method": g.method, "label": g.label,
+                    "condition": g.condition, "seed": int(m["seed"][i]),
+                    "split": str(m["split"][i]), "task": str(m["task"][i]),
+                    "formula": str(m["formula"][i]), "start": int(m["start_index"][i])}
+            if str(m["plan_verdict"][i]):
+                rows.append({**base, "mode": "plan",
+                             "verdict": _verdict(str(m["plan_verdict"][i]), str(m["plan_end"][i])),
+                             "steps": int(m["plan_steps"][i])})
+            rows.append({**base, "mode": "rollout",
+                         "verdict": _verdict(str(m["verdict"][i]), str(m["end"][i])),
+                         "steps": int(m["steps"][i])})
+    rows.sort(key=lambda r: tuple(r[c] for c in COLUMNS))
+    return rows
+
+
+def write_episodes(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike[str]) -> None:
+    """Write ``rows`` as CSV (gzip when the name ends in ``.gz``, with a fixed mtime so the
+    bytes depend on the rows only). Not atomic by itself: callers write into a temp folder."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(COLUMNS), lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({c: row[c] for c in COLUMNS})
+    data = buf.getvalue().encode()
+    if str(path).endswith(".gz"):
+        with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0,
+                                                     filename="") as f:
+            f.write(data)
+    else:
+        with open(path, "wb") as f:
+            f.write(data)
+
+
+def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The rows of an ``episodes.csv`` (or ``.csv.gz``), with ``seed``, ``start`` and
+    ``steps`` as ints."""
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "rt", newline="") as f:  # type: ignore[operator]
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for c in ("seed", "start", "steps"):
+            r[c] = int(r[c])
+    return rows
+
+
+RowKey = tuple[str, str, str, str, str, str]
+
+
+def satisfaction_table(rows: Iterable[Mapping[str, Any]]
+                       ) -> dict[RowKey, dict[int, dict[str, list[float]]]]:
+    """``(env, label, condition, split, mode, method) -> seed -> task -> per-start 0/1``, the
+    input of :func:`doppler_cli.evaluation.stats.bootstrap_rate` (starts in index order, so
+    two methods' lists pair by position)."""
+    table: dict[RowKey, dict[int, dict[str, list[tuple[int, float]]]]] = {}
+    for r in rows:
+        key = (r["env"], r["label"], r["condition"], r["split"], r["mode"], r["method"])
+        table.setdefault(key, {}).setdefault(int(r["seed"]), {}).setdefault(
+            r["task"], []).append((int(r["start"]), float(r["verdict"] == "satisfied")))
+    return {k: {s: {t: [v for _, v in sorted(vals)] for t, vals in tasks.items()}
+                for s, tasks in seeds.items()} for k, seeds in table.items()}
