@@ -5,14 +5,21 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
+# Exits 0 when MuJoCo can create an off-screen context (EGL, else OSMesa: envs.rendering's
+# choice) and render a frame.
+export GL_PROBE := from doppler_cli.envs.rendering import import_mujoco, make_renderer; \
+  mj = import_mujoco(); make_renderer(mj.MjModel.from_xml_string('<mujoco/>'), 8, 8).close()
 
 .PHONY: venv demo smoke test test-stages lint bench clean system-deps check-gl
 
 venv: $(STAMP)
 
-$(STAMP): setup.cfg pyproject.toml
+# The tested versions (constraints.txt) of the ranges setup.cfg states. A venv that has this
+# package under PyPI's other name doppler-cli loses it, so one distribution owns `doppler`.
+$(STAMP): setup.cfg pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip uninstall -q -y doppler-cli 2>/dev/null || true
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 # The main job: the Maze2d pipeline (collect -> label -> closure -> train-diffusion ->
@@ -20,8 +27,15 @@ $(STAMP): setup.cfg pyproject.toml
 # make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small".
 DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo
 
+# MuJoCo renders only the rollout videos here (the simulator needs no GL), so without
+# headless GL the demo warns once and runs with --video 0 instead of failing at the first
+# rollout.
 demo: $(STAMP)
-	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS)
+	@video=; if ! $(BIN)/python -c "$$GL_PROBE" >/dev/null 2>&1; then video="--video 0"; \
+	  echo "warning: MuJoCo cannot render off-screen (no EGL or OSMesa): the demo runs without" \
+	    "videos (--video 0); 'sudo make system-deps' installs $(GL_PACKAGES)" >&2; fi; \
+	echo "PATH=$(CURDIR)/$(BIN):\$$PATH bash stages/maze2d.sh $(DEMO_ARGS) $$video" >&2; \
+	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS) $$video
 
 # Every domain's pipeline (maze2d, pusht, quadruped) at the tiny preset, side by side, with one
 # report over all of them in runs/smoke/report/ (a few minutes on 2 cores).

@@ -20,7 +20,8 @@ def shipped_task_sets() -> dict[str, Path]:
     """The task sets shipped with the package: name (the file's stem) -> path, by name."""
     if not TASKS_DIR.is_dir():
         return {}
-    return {p.name[: -len(".txt")]: p for p in sorted(TASKS_DIR.glob("*.txt"))}
+    sets = {p.name[: -len(".txt")]: p for p in TASKS_DIR.glob("*.txt")}
+    return {name: sets[name] for name in sorted(sets)}
 
 
 def resolve_task_file(arg: str) -> str:

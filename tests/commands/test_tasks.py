@@ -31,7 +31,7 @@ def test_doppler_tasks_lists_every_shipped_set_with_its_number_of_tasks(run_cli)
     r = run_cli("tasks")
     assert r.code == 0, r.err
     rows = [line.split("\t") for line in r.out.splitlines()]
-    files = sorted(TASKS_DIR.glob("*.txt"))
+    files = sorted(TASKS_DIR.glob("*.txt"), key=lambda p: p.stem)  # by name
     assert [name for name, _ in rows] == [p.name[:-4] for p in files]
     assert [int(n) for _, n in rows] == [len(_formula_lines(p)) for p in files]
     assert "maze2d-until-test" in dict(rows)
