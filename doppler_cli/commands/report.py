@@ -14,15 +14,19 @@ from doppler_cli.commands._options import force_option
 @click.command("report")
 @click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=True))
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
-              help="Report directory to write: report.md, summary.json and the figures.")
+              help="Report directory to write: report.md, report.html, summary.json and the "
+                   "figures.")
 @click.option("--paper", is_flag=True,
               help="Add the paper's figures (Tables I-IV) in a column and as diamonds on the "
                    "satisfaction bars.")
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Draw the trajectory figures (the paper's Fig. 2) and satisfaction bars.")
+@click.option("--videos/--no-videos", default=True, show_default=True,
+              help="Show the rollout videos found next to the inputs (RESULTS.videos/, from "
+                   "`rollout --videos N`) in report.html.")
 @force_option
 def report_command(results: tuple[str, ...], output: str, paper: bool, figures: bool,
-                   force: bool) -> None:
+                   videos: bool, force: bool) -> None:
     """Report RESULTS (rollout results datasets or shard part directories; any mix of
     methods, envs, seeds and conditions) in the paper's Table I layout: env x method rows,
     planning and rollout satisfaction on the train and test tasks as mean ± std over seeds,
@@ -33,8 +37,10 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
     satisfaction). Shards and seeds of one configuration are pooled, so a report over
     shards equals the report over the merged results.
 
-    Writes OUTPUT/report.md, OUTPUT/summary.json and PNG figures (trajectories over the scene,
-    satisfaction bars); prints the tables on stderr and one JSON line on stdout.
+    Writes OUTPUT/report.md, OUTPUT/summary.json, PNG figures (trajectories over the scene,
+    satisfaction bars) and OUTPUT/report.html, one page to open in a browser: the tables, the
+    figures and the inputs' rollout videos playing inline. Prints the tables on stderr and one
+    JSON line on stdout.
     """
     from doppler_cli.artifacts import make_provenance
     from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
@@ -47,11 +53,12 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
     refuse_existing(output, force)
     sets = load_results(results)
     provenance = make_provenance(argv=None, seed=None, config={"paper": paper,
-                                                               "figures": figures},
+                                                               "figures": figures,
+                                                               "videos": videos},
                                  inputs=list(results))
     provenance.pop("created", None)  # the report is a function of its inputs only
     report, out = write_report(output, sets, paper=paper, figures=figures, force=force,
-                               provenance=provenance)
+                               provenance=provenance, videos=videos)
     from rich.console import Console
 
     # Wide tables: a log file or a pipe gets them unwrapped, a terminal at its own width.
@@ -70,4 +77,5 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
                 row[split]["score"] = s["roll_score"]["mean"]
         rows.append(row)
     click.echo(dumps_record({"output": str(out), "report": str(out / "report.md"),
+                             "html": str(out / "report.html"),
                              "summary": str(out / "summary.json"), "groups": rows}))

@@ -1,5 +1,5 @@
 """`doppler report`: the paper's tables from rollout results, as rich tables, report.md,
-summary.json and figures.
+summary.json, figures and report.html (one page with the tables, figures and rollout videos).
 
 Tables (rows: env x method x condition; columns per task split, train and test first):
 
@@ -323,10 +323,24 @@ def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
     }
 
 
+def notes(report: Report) -> str:
+    """The paragraph under the tables that says what the numbers are."""
+    return ("Mean ± std over seeds (population std); rates in %, steps of satisfied "
+            "episodes. P = planning (options chained on the model's predictions), R = "
+            "rollout (closed loop in the simulator). Failure = the formula became false; "
+            "sat@limit = satisfied within the env's D4RL episode limit."
+            + (" PushT score = mean over episodes of the episode's max "
+               "clip(coverage / 0.95, 0, 1), rollout." if any(
+                   g.env_id in PUSHT_ENVS for g in report.groups) else ""))
+
+
 def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], *,
                  paper: bool = False, figures: bool = True, force: bool = False,
-                 provenance: Mapping[str, Any] | None = None) -> tuple[Report, Path]:
-    """Compute everything and write the report directory atomically; returns the report."""
+                 provenance: Mapping[str, Any] | None = None, videos: bool = True
+                 ) -> tuple[Report, Path]:
+    """Compute everything and write the report directory atomically: report.md,
+    summary.json, the figures and report.html (with the inputs' rollout videos unless
+    ``videos`` is False; :mod:`.report_html`); returns the report."""
     from doppler_cli.artifacts import atomic_output
     from doppler_cli.artifacts.jsonutil import pretty_json
 
@@ -349,13 +363,7 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         md = ["# doppler report", ""]
         for t in report.tables:
             md += [markdown_table(t), ""]
-        md += ["Mean ± std over seeds (population std); rates in %, steps of satisfied "
-               "episodes. P = planning (options chained on the model's predictions), R = "
-               "rollout (closed loop in the simulator). Failure = the formula became false; "
-               "sat@limit = satisfied within the env's D4RL episode limit."
-               + (" PushT score = mean over episodes of the episode's max "
-                  "clip(coverage / 0.95, 0, 1), rollout." if any(
-                      g.env_id in PUSHT_ENVS for g in report.groups) else ""), ""]
+        md += [notes(report), ""]
         for title, name in made:
             if name:
                 md += [f"## {title}", "", f"![{title}]({name})", ""]
@@ -363,4 +371,7 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         md += [f"- `{r.path}`: {r.env_id}, {r.method}, {r.condition}, "
                f"{len(r.meta['task'])} episodes" for r in results]
         (tmp / "report.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+        from .report_html import write_html
+
+        write_html(tmp, report, results, notes=notes(report), figures=made, videos=videos)
     return report, out

@@ -28,7 +28,8 @@ from doppler_cli.ltl import FALSE, Formula, parse, progress, verdict
 
 from .roles import region_roles
 
-__all__ = ["episode_frames", "formula_trace", "header", "write_episode_video"]
+__all__ = ["episode_frames", "formula_trace", "header", "result_videos", "videos_dir",
+           "write_episode_video"]
 
 VIDEO_SIZE = 480
 MAX_FRAMES = 600  # longer episodes are subsampled: a video stays short and quick to write
@@ -132,3 +133,16 @@ def write_episode_video(path: str | os.PathLike[str], env: Env, obs: np.ndarray,
         frames = episode_frames(env, obs, sim_state, labels, perturbed, task, camera=False,
                                 title=title)
         return write_video(Path(path), frames, fps=fps)
+
+
+def videos_dir(results: str | os.PathLike[str]) -> Path:
+    """Where ``doppler rollout --videos N`` puts the videos of a results input: next to it,
+    ``RESULTS.videos/`` (a sharded run's parts' in one subfolder each)."""
+    p = Path(results)
+    return p.with_name(p.name + ".videos")
+
+
+def result_videos(results: str | os.PathLike[str]) -> list[Path]:
+    """The episode videos of a results input (sorted; none when it has no videos folder)."""
+    d = videos_dir(results)
+    return sorted(d.rglob("*.mp4")) if d.is_dir() else []
