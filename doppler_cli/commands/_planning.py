@@ -7,8 +7,6 @@ from typing import Any
 
 import click
 
-from doppler_cli.errors import InputError
-
 
 def device_options(f: Callable[..., Any]) -> Callable[..., Any]:
     """``--device`` and ``--threads``."""
@@ -32,10 +30,55 @@ def setup_torch(device: str, threads: int | None) -> str:
     return resolve_device(device).type
 
 
-def check_propositions(env_props: list[str], models: Any) -> None:
-    """The critic's formula vocabulary must be the env's propositions (same order)."""
-    if "critic" in models:
-        critic_props = list(models["critic"].config.propositions)
-        if critic_props != list(env_props):
-            raise InputError(f"critic was trained on propositions {critic_props}, the env has "
-                             f"{list(env_props)}", path=str(models["critic"].path))
+class EpisodeProgress:
+    """Episodes done / total, satisfied so far, episodes per second and ETA, as a rich bar on
+    stderr while a plan or rollout runs; nothing at all when stderr is not a terminal (logs,
+    CI), where the start and end log lines say what ran. ``total`` None (a piped plan
+    stream, read as it comes): the count and rate without a bar or ETA."""
+
+    def __init__(self, name: str, total: int | None) -> None:
+        import sys
+
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        from doppler_cli.console import err_console
+
+        # console.progress()'s bar, but stdout left alone: plan and rollout write their data
+        # there while the bar is live (rich would otherwise route it to the stderr console).
+        self.bar = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("satisfied {task.fields[satisfied]}"),
+            TextColumn("{task.fields[rate]} ep/s"), TimeElapsedColumn(), TimeRemainingColumn(),
+            console=err_console(), disable=not sys.stderr.isatty(), transient=False,
+            redirect_stdout=False)
+        self.name, self.total = name, total
+        self.done = self.satisfied = 0
+        self.started = 0.0
+
+    def __enter__(self) -> EpisodeProgress:
+        import time
+
+        self.bar.__enter__()
+        self.task = self.bar.add_task(self.name, total=self.total, satisfied=0, rate="-")
+        self.started = time.perf_counter()
+        return self
+
+    def __call__(self, verdict: str) -> None:
+        """One more episode finished with ``verdict``."""
+        import time
+
+        self.done += 1
+        self.satisfied += verdict == "satisfied"
+        seconds = time.perf_counter() - self.started
+        rate = f"{self.done / seconds:.2f}" if seconds > 0 else "-"
+        self.bar.update(self.task, completed=self.done, satisfied=self.satisfied, rate=rate)
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.__exit__(None, None, None)

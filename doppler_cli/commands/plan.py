@@ -1,8 +1,8 @@
 """`doppler plan`: LTL tasks -> the plan stream (one JSON record per (task, start)).
 
-Thin: tasks and env -> seeded starts -> ``planning.planner.run_episodes`` in planning mode
-(options chained on the model's own predicted states, no simulator) -> ``planning.records``
--> JSON lines on stdout or ``-o``.
+Thin: flags -> ``planning.plan_stage`` (checks the input, builds the seeded episodes, plans
+them in planning mode: options chained on the model's own predicted states, no simulator)
+-> JSON lines on stdout or ``-o``, with a progress bar on stderr when it is a terminal.
 """
 
 from __future__ import annotations
@@ -10,20 +10,17 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import click
 
-from doppler_cli.artifacts import make_provenance, provenance_record, write_jsonl
 from doppler_cli.commands._options import force_option, seed_option, state
-from doppler_cli.commands._planning import check_propositions, device_options, setup_torch
-from doppler_cli.commands._tasks import load_tasks
+from doppler_cli.commands._planning import EpisodeProgress, device_options
+from doppler_cli.commands._tasks import resolve_task_file
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
 from doppler_cli.planning.methods import method_names
-
-DEFAULT_STARTS = 10  # DESIGN §7: 10 seeded starts per task
+from doppler_cli.planning.plan_stage import DEFAULT_STARTS, PLAN_MODES
 
 
 def _task_files(ltl_files: tuple[str, ...]) -> list[str]:
@@ -44,17 +41,11 @@ def _quiet_stdout() -> None:
     os.close(devnull)
 
 
-def _stem(path: str) -> str:
-    if path == "-":
-        return "stdin"
-    name = Path(path).name
-    return name[:-4] if name.endswith(".txt") else Path(name).stem
-
-
 @click.command("plan")
 @click.option("--ltl-file", "ltl_files", multiple=True, type=click.Path(dir_okay=False,
               allow_dash=True),
-              help="Task file (one LTL formula per line; '-' for stdin). Repeatable: the "
+              help="Task file (one LTL formula per line; '-' for stdin; or a shipped set's "
+                   "name, see `doppler tasks`). Repeatable: the "
                    "records of all files go to one stream. Default: formulas on stdin.")
 @click.option("--env", "env_id", required=True,
               help="Env id (maze2d-medium, maze2d-large, ...); the models must be for it.")
@@ -72,10 +63,12 @@ def _stem(path: str) -> str:
                    "open loop), ltldog-s (long plan guided by a smooth LTL score), ltldog-r "
                    "(long plan guided by a satisfaction regressor), diffusion-policy "
                    "(imitation action chunks, no LTL).")
-@click.option("--mode", type=click.Choice(["planning"]), default="planning", show_default=True,
+@click.option("--mode", type=click.Choice(list(PLAN_MODES)), default="planning",
+              show_default=True,
               help="planning: chain options on the model's own predicted end states, no "
-                   "simulator (the paper's 'planning' column). `doppler rollout` runs the "
-                   "closed loop in the simulator.")
+                   "simulator (the paper's 'planning' column). It is plan's only mode: the "
+                   "closed loop in the simulator is `doppler rollout`. Kept so the mode a "
+                   "record was made in is named on the command line too (records carry it).")
 @click.option("--starts", type=click.IntRange(min=1), default=DEFAULT_STARTS, show_default=True,
               help="Seeded start states per task, the same for every method and --seed.")
 @click.option("--starts-seed", type=int, default=0, show_default=True,
@@ -89,7 +82,8 @@ def _stem(path: str) -> str:
 @click.option("-m", "--samples", "m", type=click.IntRange(min=1), default=4, show_default=True,
               help="M, options sampled per decision (the paper deploys M = 4).")
 @click.option("--zeta", type=float, default=1.0, show_default=True,
-              help="Diversity guidance scale zeta of Algorithm 2 (doppler only).")
+              help="Diversity guidance scale zeta of Algorithm 2 (doppler only), >= 0 "
+                   "(0: no diversity guidance).")
 @click.option("--critic-value", type=click.Choice(["q1", "min", "mean"]), default="q1",
               show_default=True,
               help="Which value of the twin critic ranks the M options (doppler, "
@@ -142,105 +136,53 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     method, models (paths and content hashes), the imagined states/actions/labels, verdict
     and steps (schema in doppler_cli/planning/records.py). Pipe it into `doppler rollout`.
     """
-    from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
-    from doppler_cli.envs.registry import make
-    from doppler_cli.planning.methods import OptionMethod, get_method, load_models
-    from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes
-    from doppler_cli.planning.records import plan_record, split_of
-    from doppler_cli.planning.starts import start_state
+    from doppler_cli.artifacts import provenance_record, write_jsonl
+    from doppler_cli.artifacts.atomic import refuse_existing
+    from doppler_cli.planning.checks import check_outputs
+    from doppler_cli.planning.plan_stage import PlanSettings, model_paths, prepare_plan
+    from doppler_cli.runtime import set_threads
 
     started = time.perf_counter()
-    files = _task_files(ltl_files)
+    files = [resolve_task_file(f) for f in _task_files(ltl_files)]  # names -> files
     if output != "-":
-        check_not_input(output, files)
+        check_outputs([output], [*files, *model_paths(models_dir, method)])
         refuse_existing(output, force)  # before any work
-    seed_value = state().resolve_seed(seed)
-    env = make(env_id)  # unknown env -> InputError listing the known ones
-    props = env.region_spec.propositions
-    tasks_by_file = []
-    for path in files:
-        tasks = load_tasks(path, props)  # a proposition the env lacks -> file:line:col
-        tasks_by_file.append((path, tasks[:n_tasks] if n_tasks else tasks))
-    dev = setup_torch(device, threads)
-    meth = get_method(method)
-    if critic_value != "q1" and not isinstance(meth, OptionMethod):
-        raise InputError(f"--critic-value {critic_value}: method '{method}' does not rank "
-                         "options by the critic (doppler and doppler-iid do)")
-    if option_select != "critic" and not isinstance(meth, OptionMethod):
-        raise InputError(f"--option-select {option_select}: method '{method}' does not "
-                         "choose among options (doppler, doppler-iid and q-guidance do)")
-    models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
-    check_propositions(props, models)
-    k = meth.horizon(models) - 1
-    try:
-        config = PlannerConfig(m=m, zeta=zeta, replan_every=replan_every,
-                               max_options=max_options, max_steps=max_steps,
-                               episode_limit=episode_limit, batch=batch
-                               ).resolve(k, env.max_episode_steps, meth.open_loop,
-                                         option_budget=env.option_budget,
-                                         step_budget=env.step_budget)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    settings = meth.settings(m, zeta)
-    if critic_value != "q1":  # absent = q1, so default records are those of earlier versions
-        settings["value"] = critic_value
-    if option_select != "critic":  # likewise absent = critic
-        settings["select"] = option_select
-
-    specs: list[EpisodeSpec] = []
-    meta: dict[str, tuple[str, int]] = {}
-    for path, tasks in tasks_by_file:
-        stem = _stem(path)
-        task_split = split or split_of(stem)
-        for task in tasks:
-            task_id = f"{stem}:{task.line}"
-            for j in range(starts):
-                key = f"{task_id}#{j}"
-                if key in meta:
-                    raise InputError(f"task {task_id} appears twice (the same file given "
-                                     "twice?)", path=path)
-                meta[key] = (task_split, j)
-                specs.append(EpisodeSpec(key=key, task=task_id, formula=task.formula,
-                                         start=start_state(env, task.formula, j, starts_seed),
-                                         seed=seed_value, settings=settings))
-    planner = {k_: v for k_, v in config.to_dict().items()
-               if k_ not in ("perturb", "control_noise")}
-    planner["starts_seed"] = starts_seed
-    run_config = {"env": env_id, "method": method, "mode": mode, "settings": settings,
-                  "planner": planner, "starts": starts, "tasks": n_tasks, "split": split,
-                  "models": models.files, "device": dev}
-    provenance = make_provenance(argv=None, seed=seed_value, config=run_config,
-                                 inputs=[*files, *[f["path"] for f in models.files.values()]])
-    log(f"plan: {len(specs)} episodes ({sum(len(t) for _, t in tasks_by_file)} tasks x "
-        f"{starts} starts), method {method}, M = {m}, k = {k}, replan every "
-        f"{config.replan_every}, limit {config.max_steps} steps")
-    counts = {"satisfied": 0, "violated": 0}
-
-    def records() -> Iterator[dict[str, Any]]:
-        for result in run_episodes(specs, method=meth, models=models, config=config,
-                                   mode="planning", make_env=lambda: make(env_id),
-                                   act_dim=env.act_dim):
-            task_split, j = meta[result.spec.key]
-            counts[result.verdict] = counts.get(result.verdict, 0) + 1
-            yield plan_record(result, env_id=env_id, method=method, models=models.files,
-                              planner=planner, split=task_split, start_index=j,
-                              propositions=props, mode=mode)
+    settings = PlanSettings(
+        method=method, mode=mode, starts=starts, starts_seed=starts_seed, tasks=n_tasks,
+        split=split, m=m, zeta=zeta, critic_value=critic_value, option_select=option_select,
+        replan_every=replan_every, max_options=max_options, max_steps=max_steps,
+        episode_limit=episode_limit, batch=batch, seed=state().resolve_seed(seed),
+        device=device)
+    settings.check()
+    set_threads(threads)
+    job = prepare_plan(files, env_id, models_dir, settings)
+    log(f"plan: {job.total} episodes ({job.n_tasks} tasks x {starts} starts), method "
+        f"{method}, M = {m}, k = {job.k}, replan every {job.config.replan_every}, limit "
+        f"{job.config.max_steps} steps")
 
     try:
-        n = write_jsonl(output, records(), first=provenance_record(provenance), force=force)
+        with EpisodeProgress("plan", job.total) as bar:
+            def records() -> Iterator[dict[str, Any]]:
+                for record in job.records():
+                    bar(record["verdict"])
+                    yield record
+
+            n = write_jsonl(output, records(), first=provenance_record(job.provenance),
+                            force=force)
     except BrokenPipeError:
         # `plan | head`: the reader has what it wanted. Stop quietly (click would turn the
         # EPIPE into a silent exit 1); stdout goes to /dev/null so the final flush is quiet.
         _quiet_stdout()
         return
     finally:
-        env.close()
+        job.close()
     seconds = time.perf_counter() - started
-    rate = counts["satisfied"] / n if n else 0.0
+    satisfied = job.counts["satisfied"]
+    rate = satisfied / n if n else 0.0
     log(f"plan: {n} records, planning satisfaction {100 * rate:.1f}% in {seconds:.1f} s"
         + (f" -> {output}" if output != "-" else ""))
     if output != "-":
         from doppler_cli.artifacts.jsonl import dumps_record
 
-        click.echo(dumps_record({"output": output, "records": n, "satisfied": counts["satisfied"],
+        click.echo(dumps_record({"output": output, "records": n, "satisfied": satisfied,
                                  "satisfaction": round(rate, 4), "seconds": round(seconds, 2)}))

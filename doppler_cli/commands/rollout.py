@@ -1,37 +1,26 @@
 """`doppler rollout [PLANS|-] -o RESULTS.zarr`: run plan records closed loop in the simulator.
 
-Thin: read and check the plan records (lazily, so `plan | rollout` overlaps the two), load the
-models they name, ``planning.rollout.run_rollout``, write the results dataset atomically, one
-JSON summary line per episode on stdout, and videos of the first episodes.
+Thin: flags -> ``planning.rollout_stage`` (reads and checks the plan stream, loads the models
+its records name, runs the episodes with a resume store) -> the results dataset, one JSON
+summary line per episode on stdout, a progress bar on stderr when it is a terminal, and
+videos of the first episodes.
 """
 
 from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 
 from doppler_cli.commands._options import force_option, parse_shard, shard_from_environment
-from doppler_cli.commands._planning import check_propositions, device_options, setup_torch
+from doppler_cli.commands._planning import EpisodeProgress, device_options
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
 
 VIDEO_FPS = 25  # maze2d runs at 100 Hz: a quarter of real time, slow enough to follow
-
-
-def _records(paths: list[str]) -> Iterator[tuple[Any, str, int]]:
-    """(record, file, line) of every record, validated, in stream order."""
-    from doppler_cli.artifacts import read_jsonl
-    from doppler_cli.planning.records import parse_record
-
-    for path in paths:
-        where = "<stdin>" if path == "-" else path
-        for line, raw in read_jsonl(path, skip_provenance=True):
-            yield parse_record(raw, where=where, line=line), where, line
 
 
 def _parse_window(text: str | None) -> tuple[int, int] | None:
@@ -128,25 +117,18 @@ def rollout_command(plans: tuple[str, ...], output: str, perturb: bool, perturb_
     perturbations, seed (and the planning verdicts of the records, for `doppler report`).
     Prints one JSON line per episode.
     """
-    from doppler_cli.artifacts import make_provenance, part_name, write_dataset
-    from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
+    from doppler_cli.artifacts import part_name
+    from doppler_cli.artifacts.atomic import refuse_existing
     from doppler_cli.artifacts.dataset import backend_of, is_dataset_path
     from doppler_cli.artifacts.jsonl import dumps_record
-    from doppler_cli.envs.registry import make
-    from doppler_cli.planning.perturb import PerturbConfig
-    from doppler_cli.planning.results import (
-        ChunkStore,
-        perturbation_events,
-        results_arrays,
-        summary_line,
+    from doppler_cli.planning.checks import check_outputs
+    from doppler_cli.planning.results import summary_line
+    from doppler_cli.planning.rollout_stage import (
+        RolloutSettings,
+        perturb_config,
+        prepare_rollout,
     )
-    from doppler_cli.planning.rollout import (
-        StopSignals,
-        check_consistent,
-        fingerprint,
-        run_rollout,
-        setup_from_record,
-    )
+    from doppler_cli.runtime import StopSignals, set_threads
 
     started = time.perf_counter()
     paths = list(plans) or ["-"]
@@ -167,114 +149,42 @@ def rollout_command(plans: tuple[str, ...], output: str, perturb: bool, perturb_
         backend_of(out)  # an unknown suffix fails before any work
         target = out
         video_dir = out.with_name(out.name + ".videos")
-    check_not_input(target, paths)
+    outputs = [target, video_dir] if n_video else [target]
+    check_outputs(outputs, paths)
     refuse_existing(target, force)
     if n_video:
         refuse_existing(video_dir, force)
-    perturb_cfg = PerturbConfig(count=perturb_count, near=perturb_near,
-                                window=_parse_window(perturb_window)) if perturb else None
-    dev = setup_torch(device, threads)
+    settings = RolloutSettings(
+        perturb=perturb_config(perturb_count, perturb_near, _parse_window(perturb_window))
+        if perturb else None,
+        control_noise=control_noise, seed=seed, models_dir=models_dir, batch=batch,
+        shard=shard, resume=resume, device=device)
+    settings.check()
+    set_threads(threads)
 
-    stream = _records(paths)
-    names = ", ".join("<stdin>" if p == "-" else p for p in paths)
-    try:
-        first, where, line = next(stream)
-    except StopIteration:
-        raise InputError("empty plan stream: no plan records", path=names) from None
-    env = make(first.env)  # an unknown env id -> InputError listing the known ones
-    props = env.region_spec.propositions
-    env_spec = env.spec()
-    bad = sorted({str(p) for p in _props_of(first.formula)} - set(props))
-    if bad:
-        raise InputError(f"formula uses {', '.join(bad)}, which env {first.env} lacks",
-                         path=where, line=line)
-    setup = setup_from_record(first, models_dir=models_dir, device=dev, batch=batch,
-                              perturb=perturb_cfg, control_noise=control_noise,
-                              episode_limit=env.max_episode_steps)
-    check_propositions(props, setup.models)
-
-    def all_records() -> Iterator[Any]:
-        # A shard takes whole chunks (I, I+N, ... of BATCH consecutive records), so every
-        # chunk holds the same episodes as in an unsharded run and gives the same results.
-        batch_size = setup.config.batch
-        n = 0
-        for rec, w, ln in _chain(first, where, line, stream):
-            if n:
-                check_consistent(first, rec, w, ln)
-                bad_props = sorted(_props_of(rec.formula) - set(props))
-                if bad_props:
-                    raise InputError(f"formula uses {', '.join(bad_props)}, which env "
-                                     f"{first.env} lacks", path=w, line=ln)
-            if shard is None or (n // batch_size) % shard[1] == shard[0]:
-                yield rec
-            n += 1
-        if shard is not None and n <= shard[0] * batch_size:
-            raise InputError(f"empty shard: the stream's {n} records make "
-                             f"{-(-n // batch_size)} chunk(s) of {batch_size}, none for shard "
-                             f"{shard[0]}/{shard[1]}", path=names)
-
-    extra = {"control_noise": control_noise,
-             "perturb": perturb_cfg.to_dict() if perturb_cfg else None, "batch": batch}
-    store = ChunkStore(target, fingerprint(setup, seed=seed, shard=shard, extra=extra))
-    resumed = store.open(resume)
-    if resumed:
-        log(f"rollout: resuming, {resumed} chunk(s) already done in {store.dir}")
-    echo = _Echo()
-    counts: dict[str, int] = {}
-
-    def on_result(result: Any, record: Any) -> None:
-        counts[result.verdict] = counts.get(result.verdict, 0) + 1
-        echo(dumps_record(summary_line(result, record)))
-
-    log(f"rollout: method {setup.method.name}, M = {setup.config.m}, replan every "
-        f"{setup.config.replan_every}, limit {setup.config.max_steps} steps"
-        + (f", perturb x{perturb_count}" if perturb_cfg else "")
-        + (f", control noise {control_noise}" if control_noise else ""))
-    try:
-        with StopSignals() as stop:
-            results, records = run_rollout(
-                all_records(), setup, make_env=lambda: make(first.env), act_dim=env.act_dim,
-                seed=seed, store=store, resumed_chunks=resumed, stop=stop,
-                on_result=on_result)
-    finally:
-        env.close()
-
-    arrays = results_arrays(results, records)
-    seeds = sorted({int(s) for s in arrays["meta/seed"]})
-    rollout_cfg = {"seed": seed, "seeds": seeds, "perturb": extra["perturb"],
-                   "control_noise": control_noise, "shard": list(shard) if shard else None}
-    attrs = {
-        "env_id": first.env, "env_spec": env_spec, "propositions": props,
-        "regions": env.region_spec.to_dict(), "method": setup.method.name,
-        "settings": setup.settings, "planner": setup.config.to_dict(),
-        "models": setup.models.files, "rollout": rollout_cfg,
-        "perturbation_events": perturbation_events(results),
-        "provenance": make_provenance(argv=None, seed=seed, config={
-            "rollout": rollout_cfg, "planner": setup.config.to_dict(),
-            "method": setup.method.name, "settings": setup.settings,
-            "models": setup.models.files, "device": dev},
-            inputs=[*paths, *[m["path"] for m in setup.models.files.values()]]),
-    }
-    digest = write_dataset(target, arrays, attrs, force=force)
-    store.remove()
+    with prepare_rollout(paths, target, settings) as job:
+        check_outputs(outputs, job.inputs)  # the models the records name, too
+        resumed = job.open_store()
+        if resumed:
+            log(f"rollout: resuming, {resumed} chunk(s) already done in {job.store.dir}")
+        echo = _Echo()
+        setup = job.setup
+        log(f"rollout: method {setup.method.name}, M = {setup.config.m}, replan every "
+            f"{setup.config.replan_every}, limit {setup.config.max_steps} steps"
+            + (f", perturb x{perturb_count}" if perturb else "")
+            + (f", control noise {control_noise}" if control_noise else ""))
+        with StopSignals() as stop, EpisodeProgress("rollout", job.total) as bar:
+            results, records = job.run(
+                on_result=lambda r, rec: echo(dumps_record(summary_line(r, rec))),
+                on_episode=lambda r: bar(r.verdict), stop=stop)
+        digest = job.write(results, records, force=force)
+        env_id = job.stream.first.env
     n = len(results)
-    sat = counts.get("satisfied", 0)
+    sat = job.counts.get("satisfied", 0)
     log(f"rollout: {n} episodes, satisfaction {100 * sat / n:.1f}%, "
         f"{time.perf_counter() - started:.1f} s -> {target} ({digest[:19]})")
     if n_video:
-        _videos(first.env, results[:n_video], records[:n_video], video_dir, force)
-
-
-def _chain(first: Any, where: str, line: int, rest: Iterator[tuple[Any, str, int]]
-           ) -> Iterator[tuple[Any, str, int]]:
-    yield first, where, line
-    yield from rest
-
-
-def _props_of(formula: Any) -> set[str]:
-    from doppler_cli.ltl import propositions_of
-
-    return set(propositions_of(formula))
+        _videos(env_id, results[:n_video], records[:n_video], video_dir, force)
 
 
 def _videos(env_id: str, results: list[Any], records: list[Any], directory: Path,

@@ -154,8 +154,8 @@ def parse_record(rec: Mapping[str, Any], *, where: str, line: int,
             isinstance(v, dict) and "path" in v for v in models.values()):
         raise fail("models: expected {role: {path, content_hash}}")
     for name in ("seed", "start_index"):
-        if not isinstance(rec[name], int) or isinstance(rec[name], bool):
-            raise fail(f"{name}: expected an integer")
+        if not isinstance(rec[name], int) or isinstance(rec[name], bool) or rec[name] < 0:
+            raise fail(f"{name}: expected an integer >= 0")
     steps = rec.get("steps")
     return PlanRecord(
         task=str(rec["task"]), split=str(rec.get("split", "all")), formula=formula,

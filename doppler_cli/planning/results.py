@@ -39,6 +39,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -176,6 +178,7 @@ class ChunkStore:
     def __init__(self, output: Path, fingerprint: Mapping[str, Any]) -> None:
         self.dir = output.with_name(f".{output.name}.partial")
         self.fingerprint = json.loads(json.dumps(dict(fingerprint), sort_keys=True))
+        self.created = False  # whether open() made the store (a failed run removes only that)
 
     def open(self, resume: bool) -> int:
         """Prepare the store; with ``resume`` keep what matches and return the chunks found.
@@ -194,6 +197,7 @@ class ChunkStore:
         if self.dir.exists():
             shutil.rmtree(self.dir)
         self.dir.mkdir(parents=True)
+        self.created = True
         meta.write_text(json.dumps(self.fingerprint, sort_keys=True), encoding="utf-8")
         return 0
 
@@ -224,32 +228,47 @@ class ChunkStore:
             tmp.write_text(json.dumps(info), encoding="utf-8")
 
     def load(self, index: int, specs: Sequence[EpisodeSpec]) -> list[EpisodeResult] | None:
-        """The stored chunk if it holds exactly these episodes, else None (rerun it)."""
+        """The stored chunk if it holds exactly these episodes, else None (rerun it). A
+        damaged chunk (a truncated .npz or .json, a missing array: a crash while it was
+        copied) is logged on stderr and run again."""
         npz, js = self._paths(index)
         if not js.exists() or not npz.exists():
             return None
         try:
             info = json.loads(js.read_text(encoding="utf-8"))
-            data = np.load(npz, allow_pickle=False)
-        except (OSError, ValueError, json.JSONDecodeError):
+            if [i["key"] for i in info] != [s.key for s in specs]:
+                return None
+            with np.load(npz, allow_pickle=False) as data:
+                return [_stored_result(data, j, i, spec)
+                        for j, (i, spec) in enumerate(zip(info, specs, strict=True))]
+        except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile,
+                zlib.error) as exc:
+            from doppler_cli.console import log
+
+            log(f"rollout: chunk {index} in {self.dir} is damaged "
+                f"({type(exc).__name__}: {exc}); running it again")
             return None
-        if [i["key"] for i in info] != [s.key for s in specs]:
-            return None
-        out = []
-        for j, (i, spec) in enumerate(zip(info, specs, strict=True)):
-            out.append(EpisodeResult(
-                spec=spec, obs=data[f"{j}/obs"], action=data[f"{j}/action"],
-                labels=data[f"{j}/labels"], perturbed=data[f"{j}/perturbed"],
-                sim_state=data[f"{j}/sim_state"] if f"{j}/sim_state" in data else None,
-                end=i["end"], verdict=i["verdict"], steps=i["steps"],
-                final_formula=i["final_formula"], end_limit=i["end_limit"],
-                verdict_limit=i["verdict_limit"], steps_limit=i["steps_limit"],
-                decision_steps=list(i["decision_steps"]), scores=list(i["scores"]),
-                perturbations=[PerturbEvent(step=e["step"], source=tuple(e["from"]),
-                                            target=tuple(e["to"]), near=e["near"],
-                                            formula=e["formula"])
-                               for e in i["perturbations"]]))
-        return out
 
     def remove(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _stored_result(data: Any, j: int, i: Mapping[str, Any], spec: EpisodeSpec
+                   ) -> EpisodeResult:
+    """Episode ``j`` of a stored chunk: its arrays read in full (so a damaged member fails
+    here, not later) and its ``info`` entry."""
+    def array(name: str) -> np.ndarray:
+        return np.array(data[f"{j}/{name}"])
+
+    return EpisodeResult(
+        spec=spec, obs=array("obs"), action=array("action"), labels=array("labels"),
+        perturbed=array("perturbed"),
+        sim_state=array("sim_state") if f"{j}/sim_state" in data else None,
+        end=i["end"], verdict=i["verdict"], steps=i["steps"],
+        final_formula=i["final_formula"], end_limit=i["end_limit"],
+        verdict_limit=i["verdict_limit"], steps_limit=i["steps_limit"],
+        decision_steps=list(i["decision_steps"]), scores=list(i["scores"]),
+        perturbations=[PerturbEvent(step=e["step"], source=tuple(e["from"]),
+                                    target=tuple(e["to"]), near=e["near"],
+                                    formula=e["formula"])
+                       for e in i["perturbations"]])

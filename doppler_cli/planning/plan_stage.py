@@ -1,0 +1,263 @@
+"""The plan stage as a library: task files, an env and a run folder -> plan records.
+
+What ``doppler plan`` runs, callable without click::
+
+    from doppler_cli.planning.plan_stage import PlanSettings, plan_tasks
+
+    for record in plan_tasks(["tasks-test.txt"], "maze2d-medium", "runs/x/seed-0",
+                             PlanSettings(starts=2, seed=0)):
+        print(record["task"], record["verdict"])
+
+:func:`prepare_plan` checks everything (flags, task files, models, planner limits) and builds
+the episodes before any is planned, so bad input fails with an InputError and nothing done;
+:meth:`PlanJob.records` then plans them (``planning.planner.run_episodes`` in planning mode:
+options chained on the model's own predicted states, no simulator) and yields one record per
+(task, start) in the schema of :mod:`.records`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from doppler_cli.errors import InputError
+
+from .checks import check_finite, check_propositions, check_seed
+
+__all__ = ["DEFAULT_STARTS", "PLAN_MODES", "PlanJob", "PlanSettings", "model_paths",
+           "plan_tasks", "prepare_plan", "task_stem"]
+
+DEFAULT_STARTS = 10  # DESIGN §7: 10 seeded starts per task
+# The plan stage has one mode: options chained on the model's own predicted states (the
+# paper's "planning" column). The closed loop in the simulator is the rollout stage.
+PLAN_MODES = ("planning",)
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """What ``doppler plan``'s flags set (the same names, the same defaults)."""
+
+    method: str = "doppler"
+    mode: str = "planning"
+    starts: int = DEFAULT_STARTS
+    starts_seed: int = 0
+    tasks: int | None = None
+    split: str | None = None
+    m: int = 4
+    zeta: float = 1.0
+    critic_value: str = "q1"
+    option_select: str = "critic"
+    replan_every: int | None = None
+    max_options: int | None = None
+    max_steps: int | None = None
+    episode_limit: int | None = None
+    batch: int = 64
+    seed: int = 0
+    device: str = "cpu"
+
+    def check(self) -> None:
+        """The numbers a flag may take (InputError naming the flag)."""
+        if self.mode not in PLAN_MODES:
+            raise InputError(f"--mode {self.mode}: the plan stage has one mode, planning "
+                             "(`doppler rollout` runs the closed loop)")
+        check_finite("--zeta", self.zeta, low=0.0)  # a diversity weight: 0 = none
+        check_seed("--seed", self.seed)
+        check_seed("--starts-seed", self.starts_seed)
+        for name, value in (("--starts", self.starts), ("--samples", self.m),
+                            ("--batch", self.batch), ("--tasks", self.tasks),
+                            ("--replan-every", self.replan_every),
+                            ("--max-options", self.max_options),
+                            ("--max-steps", self.max_steps),
+                            ("--episode-limit", self.episode_limit)):
+            if value is not None and int(value) < 1:
+                raise InputError(f"{name} must be >= 1, got {value}")
+
+
+def task_stem(path: str) -> str:
+    """The task-id prefix of a task file: its name without ``.txt`` (``stdin`` for ``-``)."""
+    if path == "-":
+        return "stdin"
+    name = Path(path).name
+    return name[:-4] if name.endswith(".txt") else Path(name).stem
+
+
+def model_paths(models_dir: str | os.PathLike[str], method: str) -> list[Path]:
+    """The model files ``method`` reads from the run folder (inputs an output must not be)."""
+    from .methods import MODEL_ROLES, get_method
+
+    return [Path(models_dir) / MODEL_ROLES[r].filename for r in get_method(method).requires
+            if r in MODEL_ROLES]
+
+
+def _load_tasks(path: str, props: Sequence[str]) -> list[Any]:
+    """A task file's formulas (``-``: stdin); InputError ``file:line:col: ...``."""
+    from doppler_cli.ltl import LTLSyntaxError, read_tasks
+
+    try:
+        return read_tasks(path, props)
+    except LTLSyntaxError as e:
+        raise InputError(e.message, path=e.path or path, line=e.line, col=e.col) from e
+    except FileNotFoundError as e:
+        raise InputError("no such task file", path=path) from e
+    except IsADirectoryError as e:
+        raise InputError("is a directory, not a task file", path=path) from e
+    except OSError as e:
+        raise InputError(f"cannot read task file ({e.strerror})", path=path) from e
+
+
+@dataclass
+class PlanJob:
+    """Checked episodes, ready to plan. ``counts`` tallies the verdicts of the records
+    yielded so far; close the job (or use it as a context manager) to free its env."""
+
+    env_id: str
+    env: Any
+    method_name: str
+    method: Any
+    models: Any
+    config: Any
+    settings: dict[str, Any]
+    planner: dict[str, Any]
+    specs: list[Any]
+    meta: dict[str, tuple[str, int]]
+    n_tasks: int
+    mode: str
+    provenance: dict[str, Any]
+    counts: dict[str, int] = field(default_factory=lambda: {"satisfied": 0, "violated": 0})
+
+    @property
+    def total(self) -> int:
+        """Episodes to plan: tasks x starts."""
+        return len(self.specs)
+
+    @property
+    def k(self) -> int:
+        """Steps per option (the method's horizon - 1)."""
+        return int(self.method.horizon(self.models)) - 1
+
+    def records(self) -> Iterator[dict[str, Any]]:
+        """Plan every episode; one plan record per (task, start), in task-file order."""
+        from doppler_cli.envs.registry import make
+
+        from .planner import run_episodes
+        from .records import plan_record
+
+        props = self.env.region_spec.propositions
+        for result in run_episodes(self.specs, method=self.method, models=self.models,
+                                   config=self.config, mode="planning",
+                                   make_env=lambda: make(self.env_id),
+                                   act_dim=self.env.act_dim):
+            task_split, j = self.meta[result.spec.key]
+            self.counts[result.verdict] = self.counts.get(result.verdict, 0) + 1
+            yield plan_record(result, env_id=self.env_id, method=self.method_name,
+                              models=self.models.files, planner=self.planner,
+                              split=task_split, start_index=j, propositions=props,
+                              mode=self.mode)
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __enter__(self) -> PlanJob:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.PathLike[str],
+                 settings: PlanSettings = PlanSettings()) -> PlanJob:
+    """Check the input and build the episodes of every task of ``task_files`` ('-': stdin)
+    from ``settings.starts`` seeded starts each; InputError (nothing planned) on bad input.
+    ``settings.device``: cpu, cuda or auto (torch's threads are the caller's to set)."""
+    from doppler_cli.artifacts import make_provenance
+    from doppler_cli.envs.registry import make
+    from doppler_cli.runtime import resolve_device
+
+    from .methods import OptionMethod, get_method, load_models
+    from .planner import EpisodeSpec, PlannerConfig
+    from .records import split_of
+    from .starts import start_state
+
+    s = settings
+    s.check()
+    files = list(task_files)
+    if files.count("-") > 1:
+        raise InputError("--ltl-file - (stdin) given more than once")
+    env = make(env_id)  # unknown env -> InputError listing the known ones
+    try:
+        props = env.region_spec.propositions
+        tasks_by_file = []
+        for path in files:
+            tasks = _load_tasks(path, props)  # a proposition the env lacks -> file:line:col
+            tasks_by_file.append((path, tasks[:s.tasks] if s.tasks else tasks))
+        dev = resolve_device(s.device).type
+        meth = get_method(s.method)
+        if s.critic_value != "q1" and not isinstance(meth, OptionMethod):
+            raise InputError(f"--critic-value {s.critic_value}: method '{s.method}' does not "
+                             "rank options by the critic (doppler and doppler-iid do)")
+        if s.option_select != "critic" and not isinstance(meth, OptionMethod):
+            raise InputError(f"--option-select {s.option_select}: method '{s.method}' does "
+                             "not choose among options (doppler, doppler-iid and q-guidance "
+                             "do)")
+        models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
+        check_propositions(props, models)
+        k = meth.horizon(models) - 1
+        try:
+            config = PlannerConfig(m=s.m, zeta=s.zeta, replan_every=s.replan_every,
+                                   max_options=s.max_options, max_steps=s.max_steps,
+                                   episode_limit=s.episode_limit, batch=s.batch
+                                   ).resolve(k, env.max_episode_steps, meth.open_loop,
+                                             option_budget=env.option_budget,
+                                             step_budget=env.step_budget)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        method_settings = meth.settings(s.m, s.zeta)
+        if s.critic_value != "q1":  # absent = q1, so default records are as they always were
+            method_settings["value"] = s.critic_value
+        if s.option_select != "critic":  # likewise absent = critic
+            method_settings["select"] = s.option_select
+
+        specs: list[EpisodeSpec] = []
+        meta: dict[str, tuple[str, int]] = {}
+        for path, tasks in tasks_by_file:
+            stem = task_stem(path)
+            task_split = s.split or split_of(stem)
+            for task in tasks:
+                task_id = f"{stem}:{task.line}"
+                for j in range(s.starts):
+                    key = f"{task_id}#{j}"
+                    if key in meta:
+                        raise InputError(f"task {task_id} appears twice (the same file given "
+                                         "twice?)", path=path)
+                    meta[key] = (task_split, j)
+                    specs.append(EpisodeSpec(
+                        key=key, task=task_id, formula=task.formula,
+                        start=start_state(env, task.formula, j, s.starts_seed), seed=s.seed,
+                        settings=method_settings))
+        planner = {k_: v for k_, v in config.to_dict().items()
+                   if k_ not in ("perturb", "control_noise")}
+        planner["starts_seed"] = s.starts_seed
+        run_config = {"env": env_id, "method": s.method, "mode": s.mode,
+                      "settings": method_settings, "planner": planner, "starts": s.starts,
+                      "tasks": s.tasks, "split": s.split, "models": models.files,
+                      "device": dev}
+        provenance = make_provenance(
+            argv=None, seed=s.seed, config=run_config,
+            inputs=[*files, *[f["path"] for f in models.files.values()]])
+    except BaseException:
+        env.close()
+        raise
+    return PlanJob(env_id=env_id, env=env, method_name=s.method, method=meth, models=models,
+                   config=config, settings=method_settings, planner=planner, specs=specs, meta=meta,
+                   n_tasks=sum(len(t) for _, t in tasks_by_file), mode=s.mode,
+                   provenance=provenance)
+
+
+def plan_tasks(task_files: Sequence[str], env_id: str, models_dir: str | os.PathLike[str],
+               settings: PlanSettings = PlanSettings()) -> Iterator[dict[str, Any]]:
+    """The plan records of every task of ``task_files`` (see :func:`prepare_plan`)."""
+    with prepare_plan(task_files, env_id, models_dir, settings) as job:
+        yield from job.records()
