@@ -66,9 +66,10 @@ def _quiet_stdout() -> None:
 @click.option("--mode", type=click.Choice(list(PLAN_MODES)), default="planning",
               show_default=True,
               help="planning: chain options on the model's own predicted end states, no "
-                   "simulator (the paper's 'planning' column). It is plan's only mode: the "
-                   "closed loop in the simulator is `doppler rollout`. Kept so the mode a "
-                   "record was made in is named on the command line too (records carry it).")
+                   "simulator (the paper's 'planning' column). One value because the other "
+                   "mode, the closed loop in the simulator, is its own stage, `doppler "
+                   "rollout`; the flag stays so scripts that pass it keep working, and the "
+                   "records name their mode.")
 @click.option("--starts", type=click.IntRange(min=1), default=DEFAULT_STARTS, show_default=True,
               help="Seeded start states per task, the same for every method and --seed.")
 @click.option("--starts-seed", type=int, default=0, show_default=True,

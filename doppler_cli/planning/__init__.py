@@ -6,6 +6,9 @@
 * :mod:`.starts` -- seeded start states per task, the same for every method and seed.
 * :mod:`.perturb` -- the kidnapped-robot perturbation.
 * :mod:`.records` -- plan stream records; :mod:`.results` -- rollout results and resume.
+* :mod:`.plan_stage`, :mod:`.rollout_stage` -- the plan and rollout stages as functions
+  (what ``doppler plan`` / ``doppler rollout`` run); :mod:`.plan_stream` -- the checked plan
+  stream a rollout reads; :mod:`.checks` -- the input checks both stages share.
 
 Modules import torch only when they run a model, so `doppler --help` stays fast.
 """
