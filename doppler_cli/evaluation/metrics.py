@@ -4,7 +4,8 @@ Rollout results (``doppler rollout``) hold per episode the rollout outcome and, 
 plan record, the planning outcome; so one results artifact gives both columns of Table I.
 Episodes are pooled per (env, method, settings, condition, split, seed) before any rate is
 computed, so shards of one run, or one merged file, give exactly the same numbers; an episode
-given twice (a part directory and a merged copy of it) is counted once.
+given twice (a part directory and a merged copy of it: the same group, models, task, start and
+seed) is counted once.
 
 Per split and seed, for planning (``plan``) and rollout (``roll``):
 
@@ -126,6 +127,15 @@ class ResultSet:
     def group_key(self) -> tuple[str, str, str, str]:
         settings = self.attrs.get("settings") or {}
         return (self.env_id, self.method, json.dumps(settings, sort_keys=True), self.condition)
+
+    @property
+    def models_key(self) -> str:
+        """The content hashes of the models the episodes were planned with: part of the
+        de-duplication key, so two model variants planned with the same seed are never
+        merged (the same episode given twice has the same models)."""
+        models = self.attrs.get("models") or {}
+        return json.dumps({role: (m or {}).get("content_hash") for role, m in models.items()},
+                          sort_keys=True)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The step arrays (obs, labels, perturbed, episode_ends), loaded once on demand."""
@@ -275,7 +285,8 @@ def group_metrics(results: Sequence[ResultSet]) -> list[Group]:
     for rs in results:
         m = rs.meta
         for i in range(len(m["task"])):
-            key = (*rs.group_key, str(m["task"][i]), int(m["start_index"][i]), int(m["seed"][i]))
+            key = (*rs.group_key, rs.models_key, str(m["task"][i]), int(m["start_index"][i]),
+                   int(m["seed"][i]))
             if key in seen:
                 dupes += 1
                 continue
