@@ -17,9 +17,11 @@
 :func:`import_source` picks the converter for a path (or Minari id) and an env domain.
 
 All return ``(arrays, attrs)`` ready for :func:`write_dataset`: the four required arrays plus
-the extras the source has, and attrs describing the source (``collector``). They read with
-h5py / zarr only and import no env: the caller fills ``env_id`` and ``env_spec`` (and may check
-the data against the env with :func:`check_maze2d_layout`); the source path and its hash
+the extras the source has, and attrs describing the source (``collector``; for what ``doppler
+export`` wrote, the exported dataset's own content attrs, its collector and labels' included).
+They read with h5py / zarr (Minari: the minari package) only and import no env: the caller
+fills ``env_id`` and ``env_spec`` (and may check the data against the env with
+:func:`check_maze2d_layout`); the source path and its hash
 belong in provenance (``inputs``), not in attrs, so two copies of a file import identically.
 A file of another layout is an InputError naming the first missing or malformed key, e.g.
 ``d4rl.hdf5: not a D4RL maze2d file: missing 'infos/qpos'``.

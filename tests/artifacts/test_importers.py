@@ -269,3 +269,45 @@ def test_import_never_overwrites_its_source(run_cli, tmp_path):
     r = run_cli("collect", "--env", "pusht", "--import", path, "-o", path, "--force")
     assert r.code == 2 and "input" in r.err
     assert sorted(p.name for p in path.rglob("*")) == before
+
+
+# -- Minari (a dataset `doppler export` did not write) -------------------------------------------
+@pytest.mark.filterwarnings("ignore::UserWarning")  # Minari's advice on optional metadata
+def test_foreign_minari_dataset_imports(run_cli, tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    import gymnasium
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "root"))
+    rng = np.random.default_rng(0)
+    episodes, lengths = [], (7, 12)
+    for k, n in enumerate(lengths):
+        obs = np.concatenate([np.asarray(FREE_CELL) + rng.uniform(-0.05, 0.05, (n + 1, 2)),
+                              rng.normal(0, 0.5, (n + 1, 2))], axis=1).astype(np.float32)
+        episodes.append(EpisodeBuffer(
+            id=k, observations=obs, actions=rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+            rewards=rng.uniform(size=n), terminations=np.zeros(n, bool),
+            truncations=np.arange(n) == n - 1))
+    box = gymnasium.spaces.Box(-np.inf, np.inf, (4,), np.float32)
+    minari.create_dataset_from_buffers(
+        "test/point-v1", episodes, observation_space=box,
+        action_space=gymnasium.spaces.Box(-1, 1, (2,), np.float32), algorithm_name="random")
+    out = tmp_path / "m.zarr"
+    r = run_cli("collect", "--env", "maze2d-medium", "--import", "test/point-v1", "-o", out)
+    assert r.code == 0, r.err
+    with open_dataset(out) as ds:
+        validate(ds)
+        np.testing.assert_array_equal(ds.episode_ends, np.cumsum(lengths))
+        obs = np.concatenate([e.observations[:-1] for e in episodes])
+        np.testing.assert_array_equal(ds["data/obs"], obs)
+        np.testing.assert_array_equal(ds["data/sim_state"], obs.astype(np.float64))
+        np.testing.assert_array_equal(ds["data/reward"],
+                                      np.concatenate([e.rewards for e in episodes])
+                                      .astype(np.float32))
+        assert ds.attrs["collector"]["source_format"] == "minari"
+    # The same dataset by folder; a folder that is no Minari dataset is refused.
+    folder = tmp_path / "root" / "test" / "point-v1"
+    r = run_cli("collect", "--env", "maze2d-medium", "--import", folder, "-o", tmp_path / "f.zarr")
+    assert r.code == 0, r.err
+    r = run_cli("collect", "--env", "pusht", "--import", folder, "-o", tmp_path / "p.zarr")
+    assert r.code == 2 and "sim_state" in r.err
