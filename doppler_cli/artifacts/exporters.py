@@ -296,6 +296,9 @@ def export_minari(arrays: dict[str, np.ndarray], attrs: dict[str, Any],
 
     env_id = _env_id(attrs, source)
     check_minari_id(dataset_id)
+    root_dir = Path(root)
+    target = root_dir / dataset_id
+    refuse_existing(target, force)
     ends = np.asarray(arrays["meta/episode_ends"], np.int64)
     starts = np.concatenate([[0], ends[:-1]])
     n, n_eps = int(ends[-1]), len(ends)
@@ -339,9 +342,6 @@ def export_minari(arrays: dict[str, np.ndarray], attrs: dict[str, Any],
             rewards=rewards[s:e], terminations=np.zeros(e - s, bool), truncations=last,
             infos=ep_infos or None,
         ))
-    root_dir = Path(root)
-    target = root_dir / dataset_id
-    refuse_existing(target, force)
     collector = attrs.get("collector") or {}
     with atomic_output(target, force=force, is_dir=True) as tmp:
         with _minari_root(tmp.resolve()), warnings.catch_warnings():
@@ -357,7 +357,7 @@ def export_minari(arrays: dict[str, np.ndarray], attrs: dict[str, Any],
                                                                   sort_keys=True)})
         # Minari wrote tmp/<dataset_id>/data; keep only that dataset folder's content.
         built = tmp / dataset_id
-        namespace_meta = [p for p in tmp.rglob("namespace_metadata.json")]
+        namespace_meta = sorted(tmp.rglob("namespace_metadata.json"))
         for child in list(built.iterdir()):
             os.replace(child, tmp / child.name)
         for p in namespace_meta:
