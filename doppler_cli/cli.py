@@ -7,6 +7,7 @@ Conventions (DESIGN §2): data on stdout, logs and progress on stderr; exit 0 on
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
@@ -77,6 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err_console().print("doppler: interrupted", style="red", highlight=False)
         return 130
+    except OSError as e:
+        # The environment failed (permission, disk, a path that is not what it should be):
+        # say what happened to which file, not "internal error" (exit 1: the work failed).
+        if debug:
+            err_console().print_exception()
+        _error(_os_error_message(e))
+        return 1
     except Exception as e:  # noqa: BLE001 - the last line of defence prints one line
         if debug:
             err_console().print_exception()
@@ -85,10 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     return rv if isinstance(rv, int) else 0
 
 
+def _os_error_message(e: OSError) -> str:
+    """``<file>: <reason>`` for an OSError, naming an output rather than its temporary."""
+    from doppler_cli.artifacts.atomic import output_of_temporary
+
+    reason = e.strerror or str(e) or type(e).__name__
+    names = [output_of_temporary(os.fsdecode(n) if isinstance(n, (str, bytes, os.PathLike))
+                                 else str(n)) for n in (e.filename, e.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {reason}" if names else reason
+
+
 def _broken_pipe() -> int:
     # Point stdout at /dev/null so the interpreter's final flush cannot raise again.
-    import os
-
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, sys.__stdout__.fileno())

@@ -2,13 +2,27 @@
 
 A stage that fails (or is killed) never leaves a partial artifact at its output path, and an
 existing output is refused unless ``--force``.
+
+Temporaries are named ``.<name>.tmp-<host>-<pid>-<random>`` (``<host>`` a short hash of the
+host name): a process killed outright (``kill -9``) cannot remove its own, so each new write
+of an output first removes the temporaries of that output whose process is gone -- only
+those made on this host by a pid that no longer exists, never a live process's (nor one of
+another host, whose processes cannot be seen from here).
+
+Failures of the environment (permission denied, no space left, a parent that is a regular
+file) are reported as :class:`WorkError` ``cannot write <output>: <reason>``, naming the
+output rather than its hidden temporary.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import os
+import re
 import secrets
 import shutil
+import socket
 import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -33,9 +47,86 @@ def _remove(path: Path) -> None:
         pass
 
 
+def _host_tag() -> str:
+    return hashlib.sha256(socket.gethostname().encode("utf-8")).hexdigest()[:6]
+
+
 def _sibling(path: Path, tag: str) -> Path:
-    """A hidden, unique name beside ``path`` (same directory, so rename is atomic)."""
-    return path.with_name(f".{path.name}.{tag}-{secrets.token_hex(4)}")
+    """A hidden, unique name beside ``path`` (same directory, so rename is atomic) that
+    names this host and process, so a later write can tell a dead writer's leftovers."""
+    return path.with_name(f".{path.name}.{tag}-{_host_tag()}-{os.getpid()}-"
+                          f"{secrets.token_hex(4)}")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists but is not ours to signal (EPERM): alive
+    return True
+
+
+def _stale_siblings(path: Path) -> list[tuple[str, bool, Path]]:
+    """``(tag, derived, entry)`` for the temporaries of ``path`` left by dead processes of
+    this host (``tmp``: a write in progress; ``old``: a replaced output being moved aside;
+    ``derived``: a name built on one of those, such as a zip's staging directory)."""
+    pattern = re.compile(
+        rf"\.{re.escape(path.name)}\.(tmp|old)-([0-9a-f]{{6}})-(\d+)-[0-9a-f]{{8}}(\..*)?")
+    try:
+        entries = sorted(path.parent.iterdir())
+    except OSError:
+        return []
+    host = _host_tag()
+    stale = []
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if m and m.group(2) == host and not _pid_alive(int(m.group(3))):
+            stale.append((m.group(1), m.group(4) is not None, entry))
+    return stale
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries a killed writer of ``path`` left beside it; return them.
+
+    A dead writer's ``old`` copy (an output moved aside during a ``--force`` replace) is put
+    back when ``path`` itself is missing -- the kill came between the two renames -- and
+    removed otherwise.
+    """
+    out = Path(path)
+    removed = []
+    for tag, derived, entry in _stale_siblings(out):
+        if tag == "old" and not derived and not os.path.lexists(out):
+            try:
+                os.replace(entry, out)
+                continue
+            except OSError:
+                pass
+        _remove(entry)
+        removed.append(entry)
+    return removed
+
+
+def _env_error(out: Path, exc: OSError) -> WorkError:
+    """``cannot write <out>: <reason>`` for an OSError met while writing ``out``."""
+    reason = exc.strerror or (errno.errorcode.get(exc.errno or 0) if exc.errno else None)
+    reason = reason or str(exc) or type(exc).__name__
+    if isinstance(exc, (NotADirectoryError, FileExistsError)) and not os.path.isdir(out.parent):
+        reason = f"{reason} (a parent of it is not a directory)"
+    return WorkError(f"cannot write {out}: {reason}")
+
+
+def output_of_temporary(name: str) -> str:
+    """The output a temporary path (``dir/.NAME.tmp-...``) belongs to (``dir/NAME``); other
+    paths are returned as they are. Messages name outputs, never hidden temporaries."""
+    head, _, base = name.rpartition(os.sep)
+    m = re.match(r"\.(.+?)\.(?:tmp|old|stage)-[0-9a-f]", base)
+    if not m:
+        return name
+    return f"{head}{os.sep}{m.group(1)}" if head else m.group(1)
 
 
 def refuse_existing(path: str | os.PathLike[str], force: bool) -> None:
@@ -94,11 +185,15 @@ def atomic_output(
     out = Path(path)
     if str(path) == STDIO:
         raise InputError("'-' (stdout) is not a valid output here", path=STDIO)
+    remove_stale_temporaries(out)
     refuse_existing(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = _sibling(out, "tmp")
-    if is_dir:
-        tmp.mkdir()
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if is_dir:
+            tmp.mkdir()
+    except OSError as exc:
+        raise _env_error(out, exc) from exc
     try:
         yield tmp
         if not os.path.lexists(tmp):
@@ -106,9 +201,31 @@ def atomic_output(
         if tmp.is_file():
             _fsync_file(tmp)
         _publish(tmp, out, force)
+    except OSError as exc:
+        _remove(tmp)
+        if _about_output(exc, tmp, out):
+            raise _env_error(out, exc) from exc
+        raise
     except BaseException:
         _remove(tmp)
         raise
+
+
+def _about_output(exc: OSError, tmp: Path, out: Path) -> bool:
+    """Whether an OSError met inside :func:`atomic_output` concerns the output being written
+    (no file named, or the temporary, something in it, or the output itself) rather than
+    some other file the block touched (an input, say)."""
+    if isinstance(exc, BrokenPipeError):
+        return False
+    names = [n for n in (exc.filename, exc.filename2) if n is not None]
+    if not names:
+        return True
+    for n in names:
+        text = os.fsdecode(n) if isinstance(n, (bytes, os.PathLike)) else str(n)
+        for mine in (str(tmp), str(out)):
+            if text == mine or text.startswith(mine + os.sep) or text.startswith(mine + "."):
+                return True
+    return False
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, force: bool = False) -> None:

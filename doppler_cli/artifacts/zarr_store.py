@@ -216,7 +216,7 @@ def write_zarr(
     if not is_zip:
         _write_group(target, arrays, array_attrs, attrs, chunks)
         return
-    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.stage-", dir=target.parent))
+    stage = Path(tempfile.mkdtemp(prefix=f"{target.name}.stage-", dir=target.parent))
     try:
         _write_group(stage, arrays, array_attrs, attrs, chunks)
         _zip_dir(stage, target)

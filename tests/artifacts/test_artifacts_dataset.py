@@ -150,9 +150,10 @@ def test_writer_failure_leaves_nothing(tmp_path: Path, monkeypatch: pytest.Monke
     write_dataset(tmp_path / "keep.zarr", make_arrays(), make_attrs())
     monkeypatch.setattr(zarr_store, "_write_group", broken)
     path = tmp_path / "a.zarr"
-    with pytest.raises(OSError, match="disk full"):
+    # The environment's failure is reported against the output, not its hidden temporary.
+    with pytest.raises(WorkError, match=f"cannot write {path}: disk full"):
         write_dataset(path, make_arrays(), make_attrs())
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(WorkError, match="cannot write .*keep.zarr: disk full"):
         write_dataset(tmp_path / "keep.zarr", make_arrays(seed=5), make_attrs(), force=True)
     assert not path.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.zarr"]
