@@ -9,6 +9,7 @@ from doppler_cli.commands.export import export_command
 from doppler_cli.commands.label import label_command
 from doppler_cli.commands.ltl_sample import ltl_sample_command
 from doppler_cli.commands.merge import merge_command
+from doppler_cli.commands.methods import methods_command
 from doppler_cli.commands.plan import plan_command
 from doppler_cli.commands.report import report_command
 from doppler_cli.commands.rollout import rollout_command
@@ -33,4 +34,5 @@ COMMANDS = [
     export_command,
     report_command,
     diff_command,
+    methods_command,
 ]

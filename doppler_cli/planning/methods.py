@@ -17,6 +17,10 @@ method is one class and one :func:`register` call; the baselines issue adds ``di
 * ``execution = "actions"`` applies the planned actions instead of tracking the planned states
   (Diffusion Policy).
 
+A role's :data:`TRAINING` says how a stage pipeline builds its model (the command, and the
+models that training reads); ``doppler methods`` lists the methods, the roles they require,
+the file of each role and its training, which the stage scripts read instead of a copy.
+
 Every batch of decisions is ONE sampler call over all n states x M options and ONE critic call:
 per-call overhead, not arithmetic, dominates CPU sampling (DESIGN §6 CPU budget).
 """
@@ -47,11 +51,15 @@ __all__ = [
     "ModelFile",
     "Models",
     "OptionMethod",
+    "TRAINING",
+    "Training",
     "get_method",
     "load_models",
     "method_names",
     "register",
     "register_model_role",
+    "role_order",
+    "training_roles",
 ]
 
 
@@ -91,6 +99,54 @@ def register_model_role(role: str, filename: str,
                         loader: Callable[[Path, str, str | None], Any]) -> None:
     """Declare a model file a method may require (e.g. ``plan`` -> ``plan.pt``)."""
     MODEL_ROLES[role] = ModelFile(filename, loader)
+
+
+# -- training -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Training:
+    """How a stage pipeline builds the model of a role: ``doppler COMMAND DATASET -o RUN/FILE``,
+    reading the models of the roles it ``needs`` (each as ``--ROLE RUN/FILE``, so they are
+    trained before it) and, with ``closure``, the closure of the training tasks
+    (``--closure``). ``ddp``: the command trains one model with DDP under torchrun; otherwise
+    it runs as one process."""
+
+    command: str
+    needs: tuple[str, ...] = ()
+    closure: bool = False
+    ddp: bool = True
+
+
+# In training order: every role after the roles it needs. The long-horizon plan model and the
+# policy are train-diffusion at a horizon of their own (the stage scripts' preset tables).
+TRAINING: dict[str, Training] = {
+    "diffusion": Training("train-diffusion"),
+    # the option critic is trained on the option diffusion model's samples (Algorithm 1)
+    "critic": Training("train-critic", needs=("diffusion",), closure=True),
+    "plan": Training("train-diffusion"),
+    # LTLDoG-R's satisfaction regressor is trained on the plan model's noised trajectories
+    "regressor": Training("train-regressor", needs=("plan",), closure=True, ddp=False),
+    "policy": Training("train-diffusion"),
+}
+
+
+def role_order() -> list[str]:
+    """Every model role: the trained ones in training order, then those registered without
+    a :class:`Training` (a method needing one cannot be run by the stage pipelines)."""
+    return ([r for r in TRAINING if r in MODEL_ROLES]
+            + [r for r in MODEL_ROLES if r not in TRAINING])
+
+
+def training_roles(methods: Sequence[str]) -> list[str]:
+    """The roles the ``methods`` require and, transitively, the roles their training needs:
+    the models a pipeline builds for them, in training order (InputError: unknown method)."""
+    wanted: set[str] = set()
+    todo = [role for name in methods for role in get_method(name).requires]
+    while todo:
+        role = todo.pop()
+        if role not in wanted:
+            wanted.add(role)
+            todo.extend(TRAINING[role].needs if role in TRAINING else ())
+    return [r for r in role_order() if r in wanted]
 
 
 @dataclass

@@ -10,8 +10,8 @@
 #SBATCH --requeue
 #SBATCH --signal=B:TERM@300
 # One array task = one model seed (SEEDS[SLURM_ARRAY_TASK_ID]): trains, in order, the models
-# the requested methods need into DIR/seed-S/: diffusion.pt, critic.pt (DOPPLER, q-guidance),
-# plan.pt (diffuser, ltldog-s/-r), regressor.pt (ltldog-r), policy.pt (diffusion-policy).
+# the requested methods need (NEEDED, from `doppler methods` at submission)
+# into DIR/seed-S/, each role into its file there (diffusion.pt, critic.pt, ...).
 # Each training runs under torchrun: NPROC processes per node (DDP; one per GPU) on
 # SLURM_NNODES nodes (submit.sh --nodes/--gpus), rendezvous on the first node; rank 0 writes.
 # Every training passes --resume, so a requeued or pre-empted task (SIGTERM saves the training
@@ -42,24 +42,15 @@ train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
   cl_step "$name seed $seed" "$@" &
   wait $!
 }
-# The flags tables in the order stages/lib/pipeline.sh passes them (pl_role_flags).
+# Every role's file, training command and the models it reads (doppler methods, through
+# pl_query_registry); the commands and flags are the local pipeline's (pl_train_command,
+# pl_role_flags). The trainings without DDP (train-regressor) run as one process.
+pl_query_registry
 for role in $NEEDED; do
   pl_role_flags "$role" "${DIFFUSION_STEPS:-}" "${CRITIC_STEPS:-}"
-  case "$role" in
-    diffusion) train train-diffusion "$run/diffusion.pt" cl_launch "$DOPPLER" train-diffusion \
-        "$data" -o "$run/diffusion.pt" "${common[@]}" "${PL_FLAGS[@]}" ;;
-    critic)
-      train train-critic "$run/critic.pt" cl_launch "$DOPPLER" train-critic "$data" \
-        --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${PL_FLAGS[@]}" ;;
-    plan|policy)
-      table=PLAN_HORIZON; [[ $role == policy ]] && table=POLICY_HORIZON
-      h=$(pl_value "$table"); [[ -n "$h" ]] || cl_die "$table has no value for $ENV/$PRESET"
-      train "train-$role" "$run/$role.pt" cl_launch "$DOPPLER" train-diffusion "$data" \
-        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${PL_FLAGS[@]}" ;;
-    regressor)
-      train train-regressor "$run/regressor.pt" "$DOPPLER" train-regressor "$data" \
-        --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
-        "${PL_FLAGS[@]}" ;;
-  esac
+  pl_train_command "$role" "$run"
+  launch=(cl_launch)
+  [[ ${ROLE_DDP[$role]} == yes ]] || launch=()
+  train "train-$role" "$run/${ROLE_FILE[$role]}" "${launch[@]}" "$DOPPLER" "${PL_CMD[@]}" \
+    "${common[@]}" "${PL_FLAGS[@]}"
 done

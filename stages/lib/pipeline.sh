@@ -34,14 +34,14 @@
 #   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file) and EVAL_TASKS (array:
 #                            the task files planned and rolled out); may write files in DIR
 #
-# Each method needs model roles (the registry's Method.requires, asked from the installed
-# doppler; the table below when it cannot be asked). The pipeline trains a role only when a
-# requested method needs it:
-#   diffusion  RUN/diffusion.pt  train-diffusion (option horizon of the preset)
-#   critic     RUN/critic.pt     train-critic (needs diffusion)
-#   plan       RUN/plan.pt       train-diffusion --horizon PLAN_HORIZON (long-horizon baselines)
-#   regressor  RUN/regressor.pt  train-regressor --plan RUN/plan.pt (ltldog-r; needs plan)
-#   policy     RUN/policy.pt     train-diffusion --horizon POLICY_HORIZON (diffusion-policy)
+# Each method needs model roles, which the installed doppler lists (`doppler methods`: each
+# role's file in RUN/, the command that trains it, the models that training reads). The
+# pipeline trains a role only when a requested method needs it, with the role's preset tables:
+#   diffusion  DIFFUSION_FLAGS (at the option horizon of the preset)
+#   critic     CRITIC_FLAGS
+#   plan       PLAN_HORIZON, PLAN_MODEL_FLAGS (the long-horizon baselines' model)
+#   regressor  REGRESSOR_FLAGS
+#   policy     POLICY_HORIZON, DIFFUSION_FLAGS (diffusion-policy)
 #
 # Layout under --out DIR (one env): DIR/data.zarr, DIR/closure.json, DIR/seed-S/{diffusion.pt,
 # critic.pt, plan.pt, regressor.pt, policy.pt, plans-M.jsonl, rollout-M.zarr,
@@ -56,14 +56,6 @@
 set -euo pipefail
 
 PIPELINE_ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
-
-# Model roles of each method when the registry cannot be asked (doppler_cli.planning.methods).
-declare -gA PIPELINE_ROLES_FALLBACK=(
-  [doppler]="diffusion critic" [doppler-iid]="diffusion critic" [q-guidance]="diffusion critic"
-  [diffuser]="plan" [ltldog-s]="plan" [ltldog-r]="plan regressor" [diffusion-policy]="policy"
-)
-PIPELINE_ROLE_ORDER="diffusion critic plan regressor policy"
-declare -gA PIPELINE_ROLE_NEEDS=([critic]=diffusion [regressor]=plan)
 
 pl_usage_error() { echo "${PIPELINE_NAME}: $* (try --help)" >&2; exit 2; }
 pl_fail() { echo "${PIPELINE_NAME}: error: $*" >&2; exit 1; }
@@ -225,42 +217,27 @@ pl_parse_flags() {
     pl_usage_error "--control-noise must be a number >= 0, got '$control_noise'"
 }
 
-# The interpreter of the doppler console script (to ask the method registry).
-pl_doppler_python() {
-  if [[ -n "${DOPPLER_PYTHON:-}" ]]; then echo "$DOPPLER_PYTHON"; return; fi
-  local script line
-  script=$(command -v "$DOPPLER" 2>/dev/null) || return 0
-  IFS= read -r line < "$script" || return 0
-  [[ $line == '#!'* ]] && echo "${line#\#!}"
-  return 0
-}
-
-# Fill REGISTERED (methods the installed doppler registers) and ROLES[method] from the registry.
+# pl_query_registry: what the installed doppler registers (`doppler methods --shell`):
+# REGISTERED (its methods), METHOD_TRAINS[method] (the roles whose models a pipeline trains for
+# it), PL_ROLES (every role, in training order) and, per role, ROLE_FILE (its file in RUN/),
+# ROLE_COMMAND (the command that trains it; '-': none), ROLE_NEEDS (the roles whose models
+# that training reads, as --ROLE RUN/FILE), ROLE_CLOSURE (yes: it reads --closure) and
+# ROLE_DDP (yes: it trains under torchrun).
 pl_query_registry() {
-  declare -gA ROLES=()
-  REGISTERED=""
-  local py out line
-  py=$(pl_doppler_python)
-  if [[ -n "$py" ]] && out=$("$py" - 2>/dev/null <<'PY'
-from doppler_cli.planning.methods import get_method, method_names
-
-for name in method_names():
-    print(name, *get_method(name).requires)
-PY
-  ); then
-    while read -r line; do
-      [[ -n "$line" ]] || continue
-      REGISTERED+=" ${line%% *}"
-      ROLES[${line%% *}]=$([[ $line == *" "* ]] && echo "${line#* }")
-    done <<< "$out"
-    REGISTERED=${REGISTERED# }
-  else
-    echo "${PIPELINE_NAME}: warning: cannot ask the installed doppler for its methods" \
-      "(set DOPPLER_PYTHON); using the built-in table of model roles" >&2
-    REGISTERED="$PIPELINE_METHODS_ALL"
-    local m
-    for m in $PIPELINE_METHODS_ALL; do ROLES[$m]=${PIPELINE_ROLES_FALLBACK[$m]:-}; done
-  fi
+  local lines kind name rest
+  lines=$("$DOPPLER" methods --shell) || pl_fail "'$DOPPLER methods --shell' failed"
+  declare -gA METHOD_TRAINS=() ROLE_FILE=() ROLE_COMMAND=() ROLE_NEEDS=() ROLE_CLOSURE=() \
+    ROLE_DDP=()
+  REGISTERED="" PL_ROLES=""
+  while read -r kind name rest; do
+    case "$kind" in
+      method) REGISTERED+=" $name" METHOD_TRAINS[$name]=$rest ;;
+      role) PL_ROLES+=" $name"
+        read -r "ROLE_FILE[$name]" "ROLE_COMMAND[$name]" "ROLE_CLOSURE[$name]" \
+          "ROLE_DDP[$name]" "ROLE_NEEDS[$name]" <<< "$rest" ;;
+    esac
+  done <<< "$lines"
+  REGISTERED=${REGISTERED# } PL_ROLES=${PL_ROLES# }
 }
 
 # Resolve --methods (default, 'all', or a list) against the domain and the registry.
@@ -286,23 +263,39 @@ pl_resolve_methods() {
   methods=$resolved
 }
 
-# The model roles the methods need, with their dependencies, in training order.
+# pl_needed_roles: NEEDED, the models the methods need (with those their training reads), in
+# training order.
 pl_needed_roles() {
-  local m r wanted=" "
-  for m in $methods; do
-    for r in ${ROLES[$m]:-}; do
-      [[ " $PIPELINE_ROLE_ORDER " == *" $r "* ]] ||
+  local r m
+  NEEDED=""
+  for r in $PL_ROLES; do
+    for m in $methods; do
+      [[ " ${METHOD_TRAINS[$m]} " == *" $r "* ]] || continue
+      [[ ${ROLE_COMMAND[$r]} != - ]] ||
         pl_fail "method $m needs a '$r' model, which this pipeline cannot train"
-      wanted+="$r ${PIPELINE_ROLE_NEEDS[$r]:-} "
+      NEEDED+=" $r"
+      break
     done
   done
-  NEEDED=""
-  for r in $PIPELINE_ROLE_ORDER; do [[ "$wanted" == *" $r "* ]] && NEEDED+=" $r"; done
   NEEDED=${NEEDED# }
-  if [[ " $NEEDED " == *" regressor "* ]] && ! "$DOPPLER" train-regressor --help >/dev/null 2>&1
-  then
-    pl_usage_error "ltldog-r needs a satisfaction regressor, but this doppler has no" \
-      "'train-regressor' command yet; drop ltldog-r from --methods"
+}
+
+# pl_train_command ROLE RUN: set PL_CMD to the training of ROLE's model into RUN (the words
+# after the doppler command; the run's flags follow them): COMMAND DATASET, the models it reads
+# (--NEED RUN/FILE), --closure CLOSURE, -o RUN/FILE and, for the long-horizon plan model and
+# the policy, --horizon from PLAN_HORIZON / POLICY_HORIZON. The local pipeline and the
+# cluster's train job both build their commands with it.
+pl_train_command() {
+  local role=$1 run=$2 need table="" h
+  PL_CMD=("${ROLE_COMMAND[$role]}" "$data")
+  for need in ${ROLE_NEEDS[$role]}; do PL_CMD+=("--$need" "$run/${ROLE_FILE[$need]}"); done
+  if [[ ${ROLE_CLOSURE[$role]} == yes ]]; then PL_CMD+=(--closure "$closure"); fi
+  PL_CMD+=(-o "$run/${ROLE_FILE[$role]}")
+  case "$role" in plan) table=PLAN_HORIZON ;; policy) table=POLICY_HORIZON ;; esac
+  if [[ -n "$table" ]]; then
+    h=$(pl_value "$table")
+    [[ -n "$h" ]] || pl_fail "$table has no value for $cur_env at preset $preset"
+    PL_CMD+=(--horizon "$h")
   fi
 }
 
@@ -359,34 +352,11 @@ pl_cleanup() {
 pl_train_role() {
   local role=$1 run=$2 seed=$3 resume=()
   [[ -n "$force" ]] || resume=(--resume)
-  local common=(--preset "$preset" --threads "$threads" --seed "$seed")
   pl_role_flags "$role" "$diffusion_steps" "$critic_steps"
-  case "$role" in
-    diffusion)
-      done_already "$run/diffusion.pt" && return 0
-      stage "${prefix}train-diffusion seed $seed" "$DOPPLER" train-diffusion "$data" \
-        -o "$run/diffusion.pt" "${common[@]}" "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
-    critic)
-      done_already "$run/critic.pt" && return 0
-      stage "${prefix}train-critic seed $seed" "$DOPPLER" train-critic "$data" \
-        --diffusion "$run/diffusion.pt" --closure "$closure" -o "$run/critic.pt" \
-        "${common[@]}" "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
-    plan|policy)
-      local table=PLAN_HORIZON
-      [[ $role == policy ]] && table=POLICY_HORIZON
-      local h
-      h=$(pl_value "$table")
-      [[ -n "$h" ]] || pl_fail "$table has no value for $cur_env at preset $preset"
-      done_already "$run/$role.pt" && return 0
-      stage "${prefix}train-$role seed $seed" "$DOPPLER" train-diffusion "$data" \
-        -o "$run/$role.pt" --horizon "$h" "${common[@]}" "${PL_FLAGS[@]}" \
-        "${resume[@]}" $force ;;
-    regressor)
-      done_already "$run/regressor.pt" && return 0
-      stage "${prefix}train-regressor seed $seed" "$DOPPLER" train-regressor "$data" \
-        --plan "$run/plan.pt" --closure "$closure" -o "$run/regressor.pt" "${common[@]}" \
-        "${PL_FLAGS[@]}" "${resume[@]}" $force ;;
-  esac
+  pl_train_command "$role" "$run"
+  done_already "$run/${ROLE_FILE[$role]}" && return 0
+  stage "${prefix}train-$role seed $seed" "$DOPPLER" "${PL_CMD[@]}" --preset "$preset" \
+    --threads "$threads" --seed "$seed" "${PL_FLAGS[@]}" "${resume[@]}" $force
 }
 
 # pl_env_pipeline ENV DIR: data, closure, models, plans and rollouts of one env.

@@ -2,8 +2,9 @@
 stages/lib/pipeline.sh documents: a table's ``--steps`` is a default that ``--diffusion-steps``
 / ``--critic-steps`` override, the plan model's own schedule comes after ``--diffusion-steps``,
 and the cluster's train job passes the same flags as the local pipeline. A fake ``doppler``
-(DOPPLER=...) records each command and makes its output, so the real stage scripts run in a
-second without training anything."""
+(DOPPLER=...) records each command and makes its output (``doppler methods``, the registry's
+listing, it hands to the installed doppler), so the real stage scripts run in seconds without
+training anything."""
 
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ import stat
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, run
+from conftest import DOPPLER, ROOT, run
 
 FAKE = """#!/usr/bin/env bash
 printf '%s\\n' "$*" >> "$FAKE_LOG"
+[[ $1 == methods ]] && exec {doppler} "$@"  # the registry's answers are the installed doppler's
 out="" prev=""
 for a in "$@"; do [[ $prev == -o ]] && out=$a; prev=$a; done
 if [[ -n $out ]]; then mkdir -p "$(dirname "$out")"; touch "$out"; fi
@@ -28,7 +30,7 @@ exit 0
 
 def fake_doppler(tmp_path: Path) -> tuple[Path, Path]:
     exe = tmp_path / "doppler"
-    exe.write_text(FAKE)
+    exe.write_text(FAKE.replace("{doppler}", shlex.quote(str(DOPPLER))))
     exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
     return exe, tmp_path / "commands.log"
 
