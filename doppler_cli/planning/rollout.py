@@ -11,6 +11,7 @@ one. The results are written atomically at the end (:mod:`.results`).
 
 from __future__ import annotations
 
+import math
 import signal
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -67,8 +68,16 @@ def planner_config(record: PlanRecord, *, batch: int | None, perturb: PerturbCon
     """The planner settings of a record, with the rollout's own additions."""
     p, s = record.planner, record.settings
     try:
+        zeta = float(s.get("zeta", 1.0))
+    except (TypeError, ValueError):
+        raise InputError(f"settings of the plan record: zeta {s.get('zeta')!r} is not a "
+                         "number") from None
+    if not math.isfinite(zeta) or zeta < 0:  # the diversity weight, as plan --zeta
+        raise InputError(f"settings of the plan record: zeta must be a finite number >= 0, "
+                         f"got {s.get('zeta')!r}")
+    try:
         return PlannerConfig(
-            m=int(s.get("m", 4)), zeta=float(s.get("zeta", 1.0)),
+            m=int(s.get("m", 4)), zeta=zeta,
             replan_every=p.get("replan_every"),
             max_options=int(p.get("max_options", DEFAULT_MAX_OPTIONS)),
             max_steps=p.get("max_steps"), episode_limit=p.get("episode_limit"),

@@ -163,6 +163,18 @@ def test_rollout_refuses_numbers_a_flag_cannot_mean(plans, tmp_path, run_cli, fl
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_plan_record_with_a_negative_zeta_is_refused(plans, tmp_path, run_cli):
+    lines = plans.read_text().splitlines()
+    recs = [json.loads(x) for x in lines[1:]]
+    for rec in recs:
+        rec["settings"]["zeta"] = -1.0
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("\n".join([lines[0], *map(json.dumps, recs)]) + "\n")
+    r = run_cli("rollout", bad, "-o", tmp_path / "r.zarr")
+    assert _one_line_error(r) and "zeta" in r.err and r.out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.jsonl"]
+
+
 def test_zeta_zero_is_allowed(tiny, monkeypatch, run_cli):
     monkeypatch.setattr("sys.stdin", io.StringIO("F p3\n"))
     r = run_cli("plan", "--env", ENV, "--models", tiny["run"], "--starts", 1, "--max-options",
