@@ -361,13 +361,9 @@ def _diff_jsonl(a: str | Path, b: str | Path) -> DiffResult:
 
 # -- checkpoints ------------------------------------------------------------------------------
 def _load_checkpoint(path: Path) -> Any:
-    import torch  # lazily: only checkpoint diffs pay for it
+    from .torchfile import load_weights_only  # lazily: only checkpoint diffs pay for torch
 
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"not a readable checkpoint ({detail})", path=str(path)) from None
+    return load_weights_only(path, what="checkpoint")
 
 
 def _is_tensor(x: Any) -> bool:

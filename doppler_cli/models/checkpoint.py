@@ -33,6 +33,7 @@ import torch
 
 from doppler_cli.artifacts import atomic_output
 from doppler_cli.artifacts.diff import _flatten, checkpoint_content_hash
+from doppler_cli.artifacts.torchfile import load_weights_only
 from doppler_cli.errors import InputError
 
 from .diffusion import DiffusionConfig, OptionDiffusion
@@ -59,15 +60,11 @@ def save_torch_atomic(path: str | os.PathLike[str], payload: Mapping[str, Any],
 
 
 def load_torch(path: str | os.PathLike[str], *, what: str = "checkpoint") -> dict[str, Any]:
-    """``torch.load(weights_only=True)`` on CPU; InputError (one line) when unreadable."""
+    """``torch.load(weights_only=True)`` on CPU; InputError (one line) when unreadable, not a
+    ``torch.save`` archive, or holding code (see :mod:`doppler_cli.artifacts.torchfile`)."""
     p = Path(path)
-    if not p.exists():
-        raise InputError("no such file or directory", path=str(p))
-    try:
-        obj = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is bad input
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"not a readable {what} ({detail[:200]})", path=str(p)) from None
+    # Refuses raw pickles and archives that hold code with a plain one-line message.
+    obj = load_weights_only(p, what=what)
     if not isinstance(obj, dict):
         raise InputError(f"not a doppler {what} (top level is {type(obj).__name__})", path=str(p))
     return obj

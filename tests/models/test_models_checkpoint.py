@@ -52,7 +52,7 @@ def test_refuses_foreign_and_damaged_checkpoints(trained_tiny, tmp_path):
         load_diffusion(path, act_dim=3)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(InputError, match="not a readable"):
+    with pytest.raises(InputError, match="not a doppler diffusion checkpoint"):
         load_diffusion(junk)
     other = tmp_path / "other.pt"
     torch.save({"format": "something/1"}, other)
@@ -60,3 +60,45 @@ def test_refuses_foreign_and_damaged_checkpoints(trained_tiny, tmp_path):
         load_diffusion(other)
     with pytest.raises(InputError, match="no such file"):
         load_diffusion(tmp_path / "missing.pt")
+
+
+class _Payload:
+    """Unpickling this calls ``exec``: it writes the file ``target`` (the proof it ran)."""
+
+    def __init__(self, target):
+        self.target = str(target)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.target!r}, 'w').write('pwned')",))
+
+
+@pytest.mark.parametrize("container", ["raw pickle", "torch.save archive"])
+def test_a_checkpoint_holding_code_is_refused_and_never_run(tmp_path, container, run_cli):
+    import pickle
+    import warnings
+
+    proof = tmp_path / "pwned.txt"
+    evil = tmp_path / "evil.pt"
+    if container == "raw pickle":
+        evil.write_bytes(pickle.dumps({"format": FORMAT, "x": _Payload(proof)}, protocol=4))
+        expected = "not a doppler diffusion checkpoint (a raw Python pickle, which doppler " \
+                   "never loads)"
+    else:
+        torch.save({"format": FORMAT, "x": _Payload(proof)}, evil)
+        expected = "not a doppler diffusion checkpoint: refused: it holds code (pickled " \
+                   "objects: exec), which doppler never loads"
+    assert not proof.exists()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(InputError) as err:
+            load_diffusion(evil)
+    assert str(err.value) == f"{evil}: {expected}"
+    assert "weights_only" not in str(err.value)
+    assert [str(w.message) for w in caught] == []  # no torch warning reaches the user
+    assert not proof.exists()
+    # Through the CLI: one line on stderr, exit 2, nothing executed.
+    r = run_cli("diff", str(evil), str(evil))
+    assert r.code == 2
+    assert r.err.strip().splitlines() == [
+        f"doppler: error: {evil}: {expected.replace('diffusion checkpoint', 'checkpoint')}"]
+    assert not proof.exists()
