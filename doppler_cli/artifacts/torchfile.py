@@ -36,9 +36,10 @@ def load_weights_only(path: str | os.PathLike[str], *, what: str = "checkpoint")
     if not zipfile.is_zipfile(p):
         with open(p, "rb") as f:
             head = f.read(1)
-        kind = ("a raw Python pickle, which doppler never loads" if head
-                and head[0] == _PICKLE_PROTO else "not a torch.save archive")
-        raise InputError(f"not a doppler {what} ({kind})", path=str(p))
+        if head and head[0] == _PICKLE_PROTO:
+            raise InputError(f"not a doppler {what} (a raw Python pickle, which doppler never "
+                             "loads)", path=str(p))
+        raise InputError(f"not a readable {what} (not a torch.save archive)", path=str(p))
     import pickle
 
     import torch  # lazily: only checkpoint readers pay for it

@@ -141,7 +141,7 @@ def test_checkpoints(tmp_path: Path) -> None:
     assert "! model.net.weight: 1 of 6 elements differ, max |Δ| 6 at [1, 2]" in r.lines
     assert "! config.dim: 32 != 16" in r.lines
     (tmp_path / "bad.pt").write_bytes(b"PK\x03\x04garbage")
-    with pytest.raises(InputError, match="not a doppler checkpoint"):
+    with pytest.raises(InputError, match="not a readable checkpoint"):
         diff_artifacts(tmp_path / "a.pt", tmp_path / "bad.pt")
 
 

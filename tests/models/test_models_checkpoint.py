@@ -52,7 +52,7 @@ def test_refuses_foreign_and_damaged_checkpoints(trained_tiny, tmp_path):
         load_diffusion(path, act_dim=3)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(InputError, match="not a doppler diffusion checkpoint"):
+    with pytest.raises(InputError, match="not a readable diffusion checkpoint"):
         load_diffusion(junk)
     other = tmp_path / "other.pt"
     torch.save({"format": "something/1"}, other)
