@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
+
+if TYPE_CHECKING:
+    from doppler_cli.planning.methods import Training
 
 SCHEMA = "doppler.methods/1"
 
@@ -37,12 +40,16 @@ def methods_document(names: Sequence[str] = ()) -> dict[str, Any]:
         "methods": [{"name": m.name, "summary": m.summary, "requires": list(m.requires),
                      "trains": training_roles([m.name]), "open_loop": m.open_loop,
                      "execution": m.execution} for m in methods],
-        "roles": [{"name": r, "file": MODEL_ROLES[r].filename,
-                   "command": TRAINING[r].command if r in TRAINING else None,
-                   "needs": list(TRAINING[r].needs) if r in TRAINING else [],
-                   "closure": r in TRAINING and TRAINING[r].closure,
-                   "ddp": r in TRAINING and TRAINING[r].ddp} for r in roles],
+        "roles": [_role(r, MODEL_ROLES[r].filename, TRAINING.get(r)) for r in roles],
     }
+
+
+def _role(name: str, filename: str, training: Training | None) -> dict[str, Any]:
+    return {"name": name, "file": filename,
+            "command": training.command if training else None,
+            "needs": list(training.needs) if training else [],
+            "closure": bool(training and training.closure),
+            "ddp": bool(training and training.ddp)}
 
 
 def _yes(flag: bool) -> str:
