@@ -88,6 +88,7 @@ class RolloutJob:
     store: Any
     counts: dict[str, int] = field(default_factory=dict)
     resumed: int = 0
+    parent_existed: bool | None = None  # whether target's folder was there (None: not opened)
 
     @property
     def total(self) -> int | None:
@@ -108,7 +109,7 @@ class RolloutJob:
         """Open the resume store (``settings.resume``: keep its matching chunks); returns
         the chunks found. A store of other settings is refused (InputError), left as it
         is."""
-        self._parent_existed = self.target.parent.exists()
+        self.parent_existed = self.target.parent.exists()
         self.resumed = self.store.open(self.settings.resume)
         return self.resumed
 
@@ -126,7 +127,7 @@ class RolloutJob:
 
         from .rollout import run_rollout
 
-        if not hasattr(self, "_parent_existed"):
+        if self.parent_existed is None:
             self.open_store()
         held: list[tuple[Any, Any]] = []
 
@@ -159,7 +160,7 @@ class RolloutJob:
         if self.store.created:
             self.store.remove()
         parent = self.target.parent
-        if not getattr(self, "_parent_existed", True) and parent.is_dir():
+        if self.parent_existed is False and parent.is_dir():
             try:
                 parent.rmdir()  # only if empty
             except OSError:
