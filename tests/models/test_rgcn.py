@@ -148,8 +148,8 @@ def test_encoder_equals_rgcnconv_forward():
             torch.testing.assert_close(enc(g), _oracle(enc, g), rtol=1e-5, atol=1e-5)
 
 
-def test_layer_mean_aggregation_equals_rgcnconv_and_the_definition():
-    """Nodes with several in-edges of one relation: the mean per relation, plus root and bias."""
+def _multi_edge_case():
+    """A graph whose nodes have several in-edges of one relation, and a layer with a bias."""
     torch.manual_seed(0)
     conv = RelationalConv(6, 3, num_relations=4)
     with torch.no_grad():
@@ -157,15 +157,26 @@ def test_layer_mean_aggregation_equals_rgcnconv_and_the_definition():
     x = torch.randn(5, 6)
     ei = torch.tensor([[1, 2, 3, 0, 4, 4], [0, 0, 0, 0, 1, 2]])
     et = torch.tensor([1, 1, 2, 0, 3, 3])
-    out = conv(x, ei, et)
-    expected = x @ conv.root + conv.bias
-    for i in range(5):
-        for r in range(4):
-            srcs = [int(j) for j, d, t in zip(ei[0], ei[1], et, strict=True)
-                    if int(d) == i and int(t) == r]
-            if srcs:
-                expected[i] += torch.stack([x[j] @ conv.weight[r] for j in srcs]).mean(0)
+    return conv, x, ei, et
+
+
+def test_layer_is_the_mean_per_relation_plus_root_and_bias():
+    conv, x, ei, et = _multi_edge_case()
+    with torch.no_grad():
+        out = conv(x, ei, et)
+        expected = x @ conv.root + conv.bias
+        for i in range(5):
+            for r in range(4):
+                srcs = [int(j) for j, d, t in zip(ei[0], ei[1], et, strict=True)
+                        if int(d) == i and int(t) == r]
+                if srcs:
+                    expected[i] += torch.stack([x[j] @ conv.weight[r] for j in srcs]).mean(0)
     torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_layer_equals_rgcnconv_forward():
+    conv, x, ei, et = _multi_edge_case()
     ref = _rgcnconv()(6, 3, num_relations=4)
     ref.load_state_dict(conv.state_dict())
-    torch.testing.assert_close(out, ref(x, ei, et), rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(conv(x, ei, et), ref(x, ei, et), rtol=1e-5, atol=1e-5)
