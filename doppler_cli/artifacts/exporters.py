@@ -60,7 +60,7 @@ MANIFEST_SCHEMA = "doppler.export/1"
 EXTRA_GROUP = "doppler"
 EPISODE_ENDS_FROM = {"d4rl": "timeouts", "minari": "episode lengths",
                      "dp-zarr": "meta/episode_ends"}
-MINARI_EXTRA = "pip install 'doppler-cli[minari]'"
+MINARI_EXTRA = "pip install 'doppler-ltl[minari]'"
 # Root attrs the importer sets itself (from the env and the import), not carried as content.
 _OWN_ATTRS = ("schema_version", "content_hash", "provenance", "env_id", "env_spec", "collector")
 _VELOCITY = re.compile(r"(^|_)v[xyz]?$|vel")  # agent_vx, qvel_x, angular_velocity

@@ -139,7 +139,7 @@ def test_minari_loads_with_minari(maze, tmp_path, monkeypatch):
 
 def test_minari_missing_names_the_extra(maze, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "minari", None)  # import minari raises ImportError
-    with pytest.raises(InputError, match=r"doppler-cli\[minari\]"):
+    with pytest.raises(InputError, match=r"doppler-ltl\[minari\]"):
         export_minari(*maze, tmp_path / "root", "doppler/x-v0")
     assert not (tmp_path / "root").exists()
 
