@@ -85,3 +85,22 @@ def test_an_unknown_name_is_one_line_listing_the_sets_exit_2(run_cli, tmp_path, 
     # an unknown file name is still the reader's "no such task file"
     r = run_cli("closure", "nosuch.txt", "-o", "c.json")
     assert r.code == 2 and "nosuch.txt: no such task file" in r.err
+
+
+def test_plan_takes_a_shipped_set_by_name(run_cli, tiny_run, tmp_path, monkeypatch):
+    """The records' task ids and split come from the set's name, as from its file."""
+    monkeypatch.chdir(tmp_path)
+    args = ["--env", tiny_run["env"], "--models", tiny_run["run"], "--tasks", 1, "--starts", 1,
+            "--max-options", 2]
+    by_name = run_cli("plan", "--ltl-file", "maze2d-until-test", *args, "-o", "a.jsonl")
+    assert by_name.code == 0, by_name.err
+    by_path = run_cli("plan", "--ltl-file", TASKS_DIR / "maze2d-until-test.txt", *args,
+                      "-o", "b.jsonl")
+    assert by_path.code == 0, by_path.err
+    a, b = ([json.loads(x) for x in Path(f).read_text().splitlines()] for f in ("a.jsonl",
+                                                                                 "b.jsonl"))
+    assert [r["task"] for r in a[1:]] == ["maze2d-until-test:3"]  # lines 1-2 are comments
+    assert a[1]["split"] == "test"
+    assert [{k: v for k, v in r.items() if k != "provenance"} for r in a[1:]] == \
+        [{k: v for k, v in r.items() if k != "provenance"} for r in b[1:]]
+    assert Path(a[0]["provenance"]["inputs"][0]["path"]) == TASKS_DIR / "maze2d-until-test.txt"
