@@ -6,7 +6,7 @@ propositions), exactly the rules of the paper's Preliminaries plus the derived o
     prog(p)       = true if p in sigma else false
     prog(~a)      = ~prog(a)
     prog(a & b)   = prog(a) & prog(b)          (n-ary; likewise for |)
-    prog(X a)     = a
+    prog(X a)     = a, or a & F true where a would hold on the empty remainder
     prog(a U b)   = prog(b) | (prog(a) & (a U b))
     prog(F a)     = prog(a) | F a              (F a = true U a)
     prog(G a)     = prog(a) & G a              (G a = ~F~a)
@@ -18,17 +18,21 @@ object and the set of formulas reachable from a task by progression is finite.
 and planning; :func:`progress_naive` is the same recursion without the memo (the benchmark's
 baseline).
 
-Verdict at the end of a finite run (:func:`verdict` with ``final=True``): a formula still
-open when the trace ends is evaluated on the empty remainder of the trace -- pending
-``U``/``F``/``X`` obligations fail, ``G`` obligations hold, propositions are false, and the
-boolean operators are classical (so ``~(a U b)`` holds).  On a non-empty trace and a formula
-without ``X`` this is exactly LTLf (property-tested against a direct evaluation).  ``X a``
-at the last step leaves ``a`` to be judged on the empty remainder, so ``X p`` and ``X F p``
-fail there while ``X G p`` and ``X ~p`` hold: strong-next LTLf cannot be decided from the
-progressed formula alone, since ``X ~p`` and ``~X p`` both progress to ``~p``.  What is
-judged is the simplified formula, so operators simplified away at construction keep their
-simplified value (``X true`` is ``true``; ``G false`` is ``false``).  Nested ``U`` is judged
-in order, unlike LTLDoG's evaluator: for ``~p0 U (p1 & (~p2 U p3))`` the trace
+Verdict at the end of a finite run (:func:`verdict` with ``final=True``) is LTLf's, with
+strong next: a formula still open when the trace ends is judged by :func:`end_value` on the
+empty remainder -- pending ``U``/``F``/``X`` obligations fail, ``G`` obligations hold,
+propositions are false, and the boolean operators are classical (so ``~(a U b)`` holds).
+That is exactly the formula's LTLf truth at the last letter (``X a`` false, ``F a``/``G a``/
+``a U b`` judged on that letter alone) because of the ``F true`` that ``prog(X a)`` adds when
+``a`` alone would hold on the empty remainder (``X ~p``, ``X G p``; ``X p`` and ``X F p``
+need none): ``F true`` holds wherever a step exists, so on the step after the ``X`` it
+progresses to ``true`` and changes nothing, but if the trace ends first it is judged on the
+empty remainder and fails.  So ``X p``, ``X ~p`` and ``X G p`` all fail at the last step,
+while ``~X p`` (LTLf's weak next of ``~p``: "if a step follows, ~p holds there") holds; weak
+next needs no operator of its own, ``~X ~a`` says it.  Without the marker ``X ~p`` and
+``~X p`` would both progress to ``~p`` and could not be told apart at the end.  On the empty trace
+(no letter at all) the same rules apply; LTLf itself leaves it undefined.  Nested ``U`` is
+judged in order, unlike LTLDoG's evaluator: for ``~p0 U (p1 & (~p2 U p3))`` the trace
 ``[{p3}, {p1}]`` is violated and ``[{p1}, {p3}]`` satisfied.
 """
 
@@ -51,6 +55,7 @@ from .syntax import (
     TRUE_OP,
     UNTIL,
     And,
+    Eventually,
     Formula,
     Not,
     Or,
@@ -69,6 +74,9 @@ __all__ = [
 ]
 
 Verdict = Literal["satisfied", "violated", "open"]
+
+# ``F true``: holds on any step, fails on the empty remainder after the last one.
+_STEP_EXISTS = Eventually(TRUE)
 
 _set_memo = object.__setattr__  # Formula.__setattr__ only admits _memo; skip its check
 
@@ -132,7 +140,9 @@ def _rule(
     if op is ALWAYS:
         return normal(And(rec(f.args[0], sigma), f))
     if op is NEXT:
-        return normal(f.args[0])
+        # Strong next: what is left must not hold on the empty remainder (module docstring).
+        a = f.args[0]
+        return normal(And(a, _STEP_EXISTS) if end_value(a) else a)
     return f  # true / false
 
 
@@ -179,7 +189,9 @@ def progress_trace(formula: Formula, trace: Iterable[Iterable[str]]) -> list[For
 
 def end_value(formula: Formula) -> bool:
     """Truth of ``formula`` on the empty remainder of a finished trace: propositions and
-    pending ``U``/``F``/``X`` are false, ``G`` is true, boolean operators are classical."""
+    pending ``U``/``F``/``X`` are false, ``G`` is true, boolean operators are classical.
+    For a formula progressed over the whole trace this is the LTLf verdict of the original
+    formula (module docstring)."""
     op = formula.op
     if op is TRUE_OP or op is ALWAYS:
         return True

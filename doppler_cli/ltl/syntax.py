@@ -18,10 +18,12 @@ in conjunctive normal form, see :mod:`.normalform`, which makes closures finite)
   deterministic key (propositions first, then negated propositions, then the rest, each
   group by canonical text);
 * ``a -> b`` is sugar for ``~a | b`` (there is no implication node);
-* ``X true = true``, ``X false = false``;
+* ``X false = false`` (``X`` is LTLf's strong next, so ``X true`` -- "a next step exists" --
+  is kept: it is false at the last step);
 * ``a U true = true``, ``a U false = false``, ``false U a = a``, ``true U a = F a``
   (``F a`` *is* ``true U a`` in the paper);
-* ``F true = true``, ``F false = false``, ``F F a = F a``;
+* ``F false = false``, ``F F a = F a`` (``F true`` -- "a step exists" -- is kept; see
+  :mod:`.progression`);
 * ``G true = true``, ``G false = false``, ``G G a = G a``.
 
 Concrete syntax (compatible with LTLDoG / LTL2Action task files)::
@@ -255,8 +257,9 @@ def Implies(a: Formula, b: Formula) -> Formula:
 
 
 def Next(a: Formula) -> Formula:
-    """``X a`` with ``X true = true`` and ``X false = false``."""
-    if a.is_const:
+    """``X a`` (strong next) with ``X false = false``; ``X true`` stays: it says "this is not
+    the last step", false at the end of a finite trace."""
+    if a is FALSE:
         return a
     return _make(NEXT, (a,))
 
@@ -274,8 +277,10 @@ def Until(a: Formula, b: Formula) -> Formula:
 
 
 def Eventually(a: Formula) -> Formula:
-    """``F a`` (= ``true U a``) with ``F true = true``, ``F false = false``, ``F F a = F a``."""
-    if a.is_const or a.op is EVENTUALLY:
+    """``F a`` (= ``true U a``) with ``F false = false`` and ``F F a = F a``.  ``F true`` stays:
+    it holds wherever there is a step at all, and progression uses it to mark what an ``X``
+    leaves for the next step (false if the trace ends first, see :mod:`.progression`)."""
+    if a is FALSE or a.op is EVENTUALLY:
         return a
     return _make(EVENTUALLY, (a,))
 

@@ -20,10 +20,10 @@ temporal subformula is judged from the step its parent reaches it (``~p0 U (p1 &
 judges ``~p2 U p3`` from each step where ``p1`` could hold, not from step 0 as LTLDoG's
 reference evaluator does). Position T is the empty remainder of the finite trace, with the
 project's LTLf conventions (:func:`doppler_cli.ltl.end_value`): propositions and pending
-``U``/``F``/``X`` are false there, ``G`` is true, and ``~`` / ``&`` / ``|`` are classical, so
-``X a`` at the last step is ``a`` judged on the empty remainder, and an Until still pending at
-the end fails. ``true`` / ``false`` (and those end values) are +-``BIG``, a finite stand-in for
-infinity that keeps log-sum-exp and its gradient finite.
+``U``/``F``/``X`` are false there, ``G`` is true, and ``~`` / ``&`` / ``|`` are classical;
+``X a`` at the last step is false (LTLf's strong next: no step follows), and an Until
+still pending at the end fails. ``true`` / ``false`` (and those end values) are +-``BIG``, a
+finite stand-in for infinity that keeps log-sum-exp and its gradient finite.
 
 As ``tau -> 0`` the score is the classical robustness, whose sign is the exact verdict of
 :func:`doppler_cli.ltl.verdict` (progression, then ``final=True``) wherever no margin is 0.
@@ -225,8 +225,9 @@ def smooth_series(formula: Formula, leaves: Tensor, tau: float = DEFAULT_TEMPERA
         elif op is OR:
             v = _smax([rec(a) for a in f.args], tau)
         elif op is NEXT:
+            # Strong next (LTLf): no step follows the last one, so X is false there and at T.
             a = rec(f.args[0])
-            v = torch.cat([a[:, 1:], _end(proto, -BIG)], dim=1)
+            v = torch.cat([a[:, 1:-1], torch.full_like(a[:, -2:], -BIG)], dim=1)
         elif op is EVENTUALLY:
             a = rec(f.args[0])
             x = torch.cat([a[:, :-1], _end(proto, -BIG)], dim=1) / tau

@@ -51,9 +51,10 @@ def render(raw: tuple) -> str:
 def holds(raw: tuple, trace: list, i: int) -> bool:
     """Finite-trace semantics over positions 0..n-1 of ``trace`` plus an empty end position
     n: propositions are false at n, ``X a`` at i holds iff i < n and ``a`` holds at i + 1
-    (so ``X`` at n fails), and ``U``/``F``/``G`` quantify over the positions i..n-1 (so at n
-    ``U``/``F`` fail and ``G`` holds).  Restricted to positions < n and formulas without
-    ``X`` this is textbook LTLf."""
+    (so ``X`` at n fails, but ``X a`` at n - 1 judges ``a`` at n), and ``U``/``F``/``G``
+    quantify over the positions i..n-1 (so at n ``U``/``F`` fail and ``G`` holds).
+    Restricted to positions < n and formulas without ``X`` this is textbook LTLf; it is the
+    meaning of a formula on the empty trace (position 0 = n), which LTLf leaves undefined."""
     n = len(trace)
     op = raw[0]
     if op == "prop":
@@ -119,9 +120,9 @@ def ltlf_holds(raw: tuple, trace: list, i: int) -> bool:
 def degenerate(raw: tuple) -> bool:
     """True if some temporal operator of ``raw`` has an operand that is constant (the same
     truth value at every position of every trace of length 1 or 2).  The constructors
-    simplify such operators away (``X true = true``, ``F true = true``, ``G false = false``,
-    ``a U true = true``, ``false U a = a``), which is sound at every position of a trace but
-    not on the empty end position, where ``X``/``F``/``U`` fail and ``G`` holds."""
+    simplify some such operators away (``G false = false``, ``a U true = true``,
+    ``false U a = a``), which is sound at every position of a trace but not on the empty end
+    position, where ``F``/``U`` fail and ``G`` holds."""
     if raw[0] in ("X", "F", "G", "U"):
         for operand in raw[1:]:
             values = {holds(operand, t, i) for t in SHORT_TRACES for i in range(len(t))}

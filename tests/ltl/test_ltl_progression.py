@@ -51,7 +51,7 @@ def test_constants_are_fixed_points():
 def test_not_rule():
     assert progress(Not(a), A) is FALSE
     assert progress(Not(a), B) is TRUE
-    # ~prog(X b) = ~b
+    # ~prog(X b) = ~b (b fails on the empty remainder, so X b needs no step marker)
     assert progress(Not(Next(b)), A) is Not(b)
 
 
@@ -72,6 +72,25 @@ def test_next_rule():
     assert progress(Next(a), EMPTY) is a
     assert progress(Next(Until(a, b)), AB) is Until(a, b)
     assert progress(Next(Next(a)), A) is Next(a)
+    # What would hold on the empty remainder also asks for the step to exist (F true).
+    step = Eventually(TRUE)
+    assert progress(Next(Not(a)), EMPTY) is And(Not(a), step)
+    assert progress(Next(Always(a)), EMPTY) is And(Always(a), step)
+    assert progress(Next(TRUE), EMPTY) is step
+    assert progress(step, EMPTY) is TRUE  # ... which the next step, if any, satisfies
+
+
+def test_strong_next_at_the_last_step():
+    # LTLf: X ψ is false at the last step whatever ψ is; ~X ψ (weak next of ~ψ) is true.
+    for text in ("X p0", "X ~p0", "X G p0", "X F p0", "X true", "X (p0 | ~p0)", "G X p0"):
+        assert verdict(progress_trace(parse(text), [{"p0"}])[-1], final=True) == "violated", text
+    for text in ("~X p0", "~X ~p0", "~X true", "p0 & ~X p1"):
+        assert verdict(progress_trace(parse(text), [{"p0"}])[-1], final=True) == "satisfied", text
+    # With a step to follow, X judges that step.
+    assert verdict(progress_trace(parse("X ~p0"), [{"p0"}, set()])[-1], final=True) == \
+        "satisfied"
+    assert verdict(progress_trace(parse("X ~p0"), [set(), {"p0"}])[-1], final=True) == \
+        "violated"
 
 
 def test_until_rule():

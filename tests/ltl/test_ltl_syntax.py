@@ -97,11 +97,15 @@ def test_nary_flattening_sorting_and_dedup():
 
 
 def test_temporal_simplification():
-    assert Next(TRUE) is TRUE and Next(FALSE) is FALSE
+    assert Next(FALSE) is FALSE
+    # Strong next: X true ("a next step exists") is false at the last step, so it stays;
+    # F true ("a step exists") marks what X leaves for the next step, so it stays too.
+    assert Next(TRUE).op == "next" and Eventually(TRUE).op == "eventually"
+    assert parse("X true") is Next(TRUE) and parse("F true") is Eventually(TRUE)
     assert Until(a, TRUE) is TRUE and Until(a, FALSE) is FALSE
     assert Until(FALSE, a) is a
     assert Until(TRUE, a) is Eventually(a)  # F a = true U a
-    assert Eventually(TRUE) is TRUE and Eventually(FALSE) is FALSE
+    assert Eventually(FALSE) is FALSE
     assert Always(TRUE) is TRUE and Always(FALSE) is FALSE
     assert Eventually(Eventually(a)) is Eventually(a)
     assert Always(Always(a)) is Always(a)

@@ -154,8 +154,9 @@ def test_judging_the_inner_until_from_step_0_would_be_wrong():
 
 @pytest.mark.parametrize("text, steps, want", [
     ("X p0", ["p0"], False),            # X at the last step: nothing follows
-    ("X ~p0", ["p0"], True),            # ... so a negated next holds (LTLf remainder)
-    ("X G p0", ["p1"], True),           # G on the empty remainder holds
+    ("X ~p0", ["p0"], False),           # ... whatever it asks of that step (strong next)
+    ("X G p0", ["p1"], False),
+    ("~X p0", ["p1"], True),            # the negation (weak next of ~p0) holds
     ("X F p0", ["p1"], False),          # pending F fails
     ("p0 U p1", ["p0", "p0", "p0"], False),   # pending Until fails
     ("~(p0 U p1)", ["p0", "p0"], True),
