@@ -12,7 +12,7 @@ import click
 from doppler_cli import __version__
 from doppler_cli.artifacts.atomic import atomic_write_text, refuse_existing
 from doppler_cli.commands._options import force_option, seed_option, state
-from doppler_cli.commands._tasks import parse_props
+from doppler_cli.commands._tasks import load_tasks, parse_props
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import TEMPLATES, enumerate_all, format_tasks, formula_depth, sample, split
 
@@ -61,18 +61,21 @@ def sample_task_set(
     split_fraction: float | None,
     test_depth: int | None,
     seed: int,
+    exclude: list | None = None,
 ) -> tuple[list, list | None, list | None]:
     """The formulas, and with ``split_fraction`` the train and test lists.
 
     One ``random.Random(seed)`` draws the formulas and then the split, so the paper's Maze2d
     set is ``doppler ltl-sample --template until --n 200 --quota 1:30,2:170 --split 0.8
-    --test-depth 2 --seed 0`` (equal to ``ltl.maze2d_task_set(0)``)."""
+    --test-depth 2 --seed 0`` (equal to ``ltl.maze2d_task_set(0)``). ``exclude``: formulas
+    kept out of the set as written and after one progression step (``ltl.samplers``)."""
     rng = random.Random(seed)
     try:
         if enumerate_template:
-            formulas = enumerate_all(template, props, levels, conjunctions)
+            formulas = enumerate_all(template, props, levels, conjunctions, exclude=exclude)
         else:
-            formulas = sample(template, props, n or 0, rng, levels, conjunctions, quota)
+            formulas = sample(template, props, n or 0, rng, levels, conjunctions, quota,
+                              exclude=exclude)
         if split_fraction is None:
             return formulas, None, None
         test_filter = None if test_depth is None else (lambda f: formula_depth(f) == test_depth)
@@ -102,6 +105,13 @@ def sample_task_set(
               help="Also write OUT-train.txt and OUT-test.txt with this train fraction.")
 @click.option("--test-depth", type=int, default=None,
               help="With --split, draw test formulas only among those of this depth.")
+@click.option("--exclude", "exclude_files", multiple=True,
+              help="Task file (or shipped set name) whose formulas, and their one-step "
+                   "progressions, the new set must not hold, nor step into; repeatable. For a "
+                   "validation set disjoint from train and test.")
+@click.option("--note", "notes", multiple=True,
+              help="A comment line for the file's header (why the set is what it is); "
+                   "repeatable.")
 @click.option("--output", "-o", default="-", show_default=True,
               help="Task file to write ('-' for stdout; --split needs a file).")
 @seed_option
@@ -109,7 +119,8 @@ def sample_task_set(
 def ltl_sample_command(
     template: str, props_text: str, n: int | None, enumerate_template: bool, levels: str | None,
     conjunctions: str | None, quota: str | None, split_fraction: float | None,
-    test_depth: int | None, output: str, seed: int | None, force: bool,
+    test_depth: int | None, exclude_files: tuple[str, ...], notes: tuple[str, ...],
+    output: str, seed: int | None, force: bool,
 ) -> None:
     """Sample (or with --all enumerate) a set of LTL task formulas and write a task file.
 
@@ -125,10 +136,14 @@ def ltl_sample_command(
         raise InputError("--test-depth only applies with --split")
     props = parse_props(props_text)
     seed_ = state().resolve_seed(seed)
+    excluded = None
+    if exclude_files:
+        excluded = [t.formula for path in exclude_files for t in load_tasks(path)]
     formulas, train, test = sample_task_set(
         template=template, props=props, n=n, enumerate_template=enumerate_template,
         levels=_range(levels, "--levels"), conjunctions=_range(conjunctions, "--conjunctions"),
         quota=_quota(quota), split_fraction=split_fraction, test_depth=test_depth, seed=seed_,
+        exclude=excluded,
     )
     # The header is built from the resolved options, not argv, so the same set always has
     # the same bytes however it was invoked.
@@ -139,6 +154,7 @@ def ltl_sample_command(
                         ("--test-depth", test_depth)):
         if value is not None:
             cmd.append(f"{flag} {value}")
+    cmd += [f"--exclude {Path(path).name}" for path in exclude_files]
     cmd.append(f"--seed {seed_}")
     if output != "-":
         cmd.append(f"-o {Path(output).name}")
@@ -151,7 +167,7 @@ def ltl_sample_command(
         for path, _, _ in outputs:
             refuse_existing(path, force)
     for path, items, what in outputs:
-        header = [f"made by: {made_by}", f"{what} (doppler {__version__})"]
+        header = [f"made by: {made_by}", f"{what} (doppler {__version__})", *notes]
         atomic_write_text(path, format_tasks(items or [], header), force=force)
     if output != "-":
         summary = {"template": template, "formulas": len(formulas), "output": output,

@@ -15,11 +15,29 @@ conjunct a level count is drawn uniformly from ``levels``; conjuncts are joined 
     ``n`` propositions ``F (a1 & F (a2 & ... F an))`` where consecutive propositions differ
     (a proposition may come back later, and conjuncts may share propositions).
     Defaults: levels (1, 2), conjunctions (1, 1).
+``until-revisit``
+    The two-level Until of ``until`` with one proposition used twice: the outer avoided
+    proposition ``a`` comes back inside, either still avoided (``~a U (b & (~a U d))``: keep
+    away from ``a`` until ``d``, passing ``b`` first) or as the last goal
+    (``~a U (b & (~c U a))``: reach ``b`` away from ``a``, then reach ``a`` away from ``c``);
+    the other propositions are distinct. Same operators and nesting as the ``until`` tasks, and
+    never one of them, nor one progression step of one (see the exclusion below). A draw is
+    three distinct propositions ``a, b, x`` and a fair coin for the kind. Levels and
+    conjunctions are fixed at (2, 2) and (1, 1); over 4 propositions there are 48 formulas.
 ``avoid``
     ``G ~p`` and ``G (~p1 & ... & ~pn)`` with ``n`` distinct propositions drawn from
     ``levels`` (the number of avoided propositions; order does not matter since ``&`` is
     sorted).  ``conjunctions`` must be (1, 1).  Defaults: levels (1, 2); over 4 propositions
     that is 4 + 6 = 10 formulas.
+
+Held-out sets (a validation split beside a train/test pair): ``exclude`` (of :func:`sample`
+and :func:`enumerate_all`) is a collection of formulas that must stay out of the new set *as
+written and after one progression step*. A candidate ``f`` is rejected when it is an excluded
+formula or one step of one (``f`` in ``E ∪ step(E)``), or when one step of ``f`` is an excluded
+formula (``step(f) ∩ E ≠ ∅``), where ``step(g)`` is the set of ``progress(g, σ)`` over every
+assignment ``σ`` the envs' disjoint regions can give (:func:`one_step`). So no formula the
+planner meets at an episode's first step of the new set is a task of the excluded sets, and
+the other way round.
 
 ``rng`` everywhere may be a :class:`random.Random`, a :class:`numpy.random.Generator` (a
 ``random.Random`` is seeded from one draw of it) or an int seed; a given seed always gives
@@ -31,23 +49,38 @@ from __future__ import annotations
 import itertools
 import math
 import random
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
-from .syntax import Always, And, Eventually, Formula, Not, Prop, Until, formula_depth
+from .progression import progress
+from .syntax import (
+    FALSE,
+    TRUE,
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Not,
+    Prop,
+    Until,
+    formula_depth,
+    propositions_of,
+)
 
 __all__ = [
     "MAZE2D_PROPOSITIONS",
     "TEMPLATES",
     "TaskSplit",
     "enumerate_all",
+    "exclusion_filter",
     "formula_depth",
     "maze2d_task_set",
+    "one_step",
     "sample",
     "split",
 ]
 
-TEMPLATES = ("until", "eventually", "avoid")
+TEMPLATES = ("until", "eventually", "avoid", "until-revisit")
 MAZE2D_PROPOSITIONS = ("p0", "p1", "p2", "p3", "p4", "p5")
 
 _DEFAULTS: dict[str, tuple[tuple[int, int], tuple[int, int]]] = {
@@ -55,6 +88,7 @@ _DEFAULTS: dict[str, tuple[tuple[int, int], tuple[int, int]]] = {
     "until": ((1, 2), (1, 1)),
     "eventually": ((1, 2), (1, 1)),
     "avoid": ((1, 2), (1, 1)),
+    "until-revisit": ((2, 2), (1, 1)),
 }
 
 class TaskSplit(NamedTuple):
@@ -107,12 +141,45 @@ def _ranges(
         )
     if template == "eventually" and len(plist) < (2 if lv[1] > 1 else 1):
         raise ValueError("the eventually template needs at least 2 propositions")
+    if template == "until-revisit":
+        if (lv, cj) != ((2, 2), (1, 1)):
+            raise ValueError("the until-revisit template has 2 levels and one conjunct")
+        if len(plist) < 3:
+            raise ValueError("the until-revisit template needs 3 distinct propositions")
     if template == "avoid":
         if cj != (1, 1):
             raise ValueError("the avoid template takes no conjunctions (use levels)")
         if lv[1] > len(plist):
             raise ValueError(f"cannot avoid {lv[1]} of {len(plist)} propositions")
     return plist, lv, cj  # type: ignore[return-value]
+
+
+# ----------------------------------------------------------------------------- exclusion
+
+
+def one_step(f: Formula, props: Sequence[str]) -> set[Formula]:
+    """``progress(f, σ)`` for every assignment ``σ`` an env's labelling can give, ``true`` and
+    ``false`` left out: what one progression step can make of ``f``. The envs' regions are
+    disjoint (``envs.regions``), so ``σ`` is the empty set or one proposition of ``props`` (or
+    of the formula): the closure's ``exclusive`` assignments."""
+    names = sorted(set(props) | propositions_of(f))
+    out = {progress(f, frozenset(sigma)) for sigma in [(), *((p,) for p in names)]}
+    return out - {TRUE, FALSE}
+
+
+def exclusion_filter(excluded: Iterable[Formula], props: Sequence[str]
+                     ) -> Callable[[Formula], bool]:
+    """A predicate that is True for the formulas a held-out set may hold (module docstring:
+    not in ``E ∪ step(E)``, and ``step(f)`` disjoint from ``E``)."""
+    base = set(excluded)
+    banned = set(base)
+    for g in base:
+        banned |= one_step(g, props)
+
+    def allowed(f: Formula) -> bool:
+        return f not in banned and not (one_step(f, props) & base)
+
+    return allowed
 
 
 # ----------------------------------------------------------------------------- builders
@@ -131,6 +198,12 @@ def _sequence_task(seq: Sequence[str]) -> Formula:
     for name in reversed(seq[:-1]):
         task = Eventually(And(Prop(name), task))
     return task
+
+
+def _revisit_task(a: str, b: str, x: str, last: bool) -> Formula:
+    """``~a U (b & (~x U a))`` when ``last``, else ``~a U (b & (~a U x))``."""
+    inner = Until(Not(Prop(x)), Prop(a)) if last else Until(Not(Prop(a)), Prop(x))
+    return Until(Not(Prop(a)), And(Prop(b), inner))
 
 
 def _avoid_task(names: Sequence[str]) -> Formula:
@@ -158,6 +231,9 @@ def _draw(
                 seq.append(rng.choice(population))
             conjuncts.append(_sequence_task(seq))
         return And(*conjuncts)
+    if template == "until-revisit":
+        a, b, x = rng.sample(props, 3)
+        return _revisit_task(a, b, x, rng.random() < 0.5)
     return _avoid_task(rng.sample(props, rng.randint(*lv)))
 
 
@@ -181,11 +257,16 @@ def enumerate_all(
     props: Sequence[str],
     levels: tuple[int, int] | None = None,
     conjunctions: tuple[int, int] | None = None,
+    exclude: Iterable[Formula] | None = None,
 ) -> list[Formula]:
     """Every distinct formula the template can produce (the support of :func:`sample`),
     in a fixed order: by number of conjuncts, then levels, then propositions in the order of
-    ``props`` (itertools order).  ``until`` over p0..p5, levels (1, 2), one conjunct: 390."""
+    ``props`` (itertools order).  ``until`` over p0..p5, levels (1, 2), one conjunct: 390.
+    ``exclude``: leave out what the module docstring's exclusion rejects."""
     plist, lv, cj = _ranges(template, props, levels, conjunctions)
+    if exclude is not None:
+        allowed = exclusion_filter(exclude, plist)
+        return [f for f in enumerate_all(template, plist, levels, conjunctions) if allowed(f)]
     out: dict[Formula, None] = {}
     if template == "until":
         for n_conj in range(cj[0], cj[1] + 1):
@@ -197,6 +278,9 @@ def enumerate_all(
                         b += 2 * n
                     out[And(*conj)] = None
         return list(out)
+    if template == "until-revisit":
+        return [_revisit_task(a, b, x, last) for a, b, x in itertools.permutations(plist, 3)
+                for last in (False, True)]
     build = _sequence_task if template == "eventually" else _avoid_task
     singles = [build(x) for _, x in _conjunct_space(template, plist, lv)]
     for n_conj in range(cj[0], cj[1] + 1):
@@ -215,6 +299,7 @@ def sample(
     quota: Mapping[int, int] | None = None,
     distinct: bool = True,
     max_tries: int | None = None,
+    exclude: Iterable[Formula] | None = None,
 ) -> list[Formula]:
     """Draw ``n`` formulas of ``template`` over ``props`` with LTL2Action's sampler.
 
@@ -223,8 +308,11 @@ def sample(
     depth are rejected, so each depth gets the sampler's distribution conditioned on that
     depth).  The result is in draw order.  Raises ValueError when ``max_tries`` draws
     (default ``1000 * n + 10000``) cannot fill the request, e.g. asking for more distinct
-    formulas than the template has."""
+    formulas than the template has.  ``exclude``: draws the module docstring's exclusion
+    rejects are discarded (they use up a try; the draws themselves are the same, so without
+    ``exclude`` a seed gives what it always gave)."""
     plist, lv, cj = _ranges(template, props, levels, conjunctions)
+    allowed = exclusion_filter(exclude, plist) if exclude is not None else None
     r = _as_random(rng)
     if n < 0:
         raise ValueError("n must be >= 0")
@@ -246,6 +334,8 @@ def sample(
         tries += 1
         f = _draw(template, plist, r, lv, cj)
         if distinct and f in seen:
+            continue
+        if allowed is not None and not allowed(f):
             continue
         if want is not None:
             d = formula_depth(f)

@@ -49,9 +49,10 @@ REQUIRED = ("task", "formula", "env", "start", "seed", "method", "models", "star
 
 
 def split_of(stem: str) -> str:
-    """``maze2d-until-train`` -> ``train``; ``...-test`` -> ``test``; else ``all``."""
+    """``maze2d-until-train`` -> ``train``; ``...-test`` -> ``test``; ``...-val`` -> ``val``;
+    else ``all``."""
     name = stem.lower()
-    for split in ("train", "test"):
+    for split in ("train", "test", "val"):
         if name.endswith(f"-{split}") or name.endswith(f"_{split}") or name == split:
             return split
     return "all"

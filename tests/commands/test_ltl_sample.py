@@ -63,7 +63,9 @@ def test_split_matches_the_paper_set(run_cli, tmp_path):
     "name, count",
     [("maze2d-until", 200), ("maze2d-until-train", 160), ("maze2d-until-test", 40),
      ("pusht-until", 36), ("pusht-until-train", 30), ("pusht-until-test", 6),
-     ("pusht-avoid", 10), ("quadruped-lab", 36), ("quadruped-office", 36)],
+     ("pusht-avoid", 10), ("quadruped-lab", 36), ("quadruped-office", 36),
+     ("maze2d-until-val", 40), ("pusht-until-val", 6), ("quadruped-lab-val", 10),
+     ("quadruped-lab-test", 10), ("quadruped-office-val", 10), ("quadruped-office-test", 10)],
 )
 def test_committed_task_sets(name, count):
     path = TASKS / f"{name}.txt"
@@ -74,9 +76,13 @@ def test_committed_task_sets(name, count):
 
 def test_committed_sets_regenerate_identically(run_cli, tmp_path):
     # The command in each file's header reproduces it (diff ignores comments).
-    for name in ("maze2d-until", "pusht-until", "pusht-avoid", "quadruped-lab"):
+    for name in ("maze2d-until", "pusht-until", "pusht-avoid", "quadruped-lab",
+                 "maze2d-until-val", "quadruped-office-test"):
         header = (TASKS / f"{name}.txt").read_text().splitlines()[0]
         argv = header.removeprefix("# made by: doppler ").split()
+        # --exclude names a shipped set by its file name; give its path.
+        argv = [str(TASKS / a) if a.endswith(".txt") and argv[k - 1] == "--exclude" else a
+                for k, a in enumerate(argv)]
         argv[argv.index("-o") + 1] = str(tmp_path / f"{name}.txt")
         assert run_cli(*argv).code == 0
         assert run_cli("diff", TASKS / f"{name}.txt", tmp_path / f"{name}.txt").code == 0
@@ -113,3 +119,69 @@ def test_existing_output_is_refused_without_force(run_cli, tmp_path):
     assert out.read_text() == "keep me\n"
     assert run_cli("ltl-sample", "--n", "3", "-o", out, "--force").code == 0
     assert len(formulas(out)) == 3
+
+
+def _steps(f, props):
+    # One progression step on each of the envs' (disjoint) region letters.
+    from doppler_cli.ltl import FALSE, TRUE, progress
+
+    return {progress(f, frozenset(s)) for s in [(), *((p,) for p in props)]} - {TRUE, FALSE}
+
+
+def _apart(a: list, b: list) -> bool:
+    """Disjoint as written and after one progression step, both ways (no formula of one set
+    is a formula of the other or one step of one)."""
+    from doppler_cli.ltl import propositions_of
+
+    props = sorted(set().union(*(propositions_of(f) for f in a + b)))
+    step_a = set().union(*(_steps(f, props) for f in a))
+    step_b = set().union(*(_steps(f, props) for f in b))
+    return not (set(a) & set(b) or set(a) & step_b or set(b) & step_a)
+
+
+@pytest.mark.parametrize("val, others", [
+    ("maze2d-until-val", ["maze2d-until-train", "maze2d-until-test"]),
+    ("pusht-until-val", ["pusht-until-train", "pusht-until-test"]),
+    ("quadruped-lab-val", ["quadruped-lab", "quadruped-lab-test"]),
+    ("quadruped-lab-test", ["quadruped-lab"]),
+    ("quadruped-office-val", ["quadruped-office", "quadruped-office-test"]),
+    ("quadruped-office-test", ["quadruped-office"]),
+])
+def test_held_out_sets_are_disjoint_from_the_rest_after_one_step(val, others):
+    from doppler_cli.ltl import propositions_of
+
+    held = formulas(TASKS / f"{val}.txt")
+    room = set().union(*(propositions_of(f) for f in formulas(TASKS / f"{others[0]}.txt")))
+    assert set().union(*(propositions_of(f) for f in held)) <= room
+    for other in others:
+        assert _apart(held, formulas(TASKS / f"{other}.txt")), (val, other)
+
+
+def test_maze2d_val_has_the_test_splits_depth():
+    assert all(formula_depth(f) == 2 for f in formulas(TASKS / "maze2d-until-val.txt"))
+
+
+def test_every_until_formula_over_pushts_regions_is_train_or_test():
+    # Why PushT's validation set is not of the until template (its header says so).
+    from doppler_cli.ltl import enumerate_all
+
+    used = formulas(TASKS / "pusht-until-train.txt") + formulas(TASKS / "pusht-until-test.txt")
+    assert set(enumerate_all("until", ["p0", "p1", "p2", "p3"])) == set(used)
+    assert len(used) == 36
+
+
+def test_exclude_option_keeps_the_excluded_set_out(run_cli, tmp_path):
+    base = tmp_path / "base.txt"
+    assert run_cli("ltl-sample", "--props", "p0..p3", "--n", "20", "--seed", "0", "-o",
+                   base).code == 0
+    out = tmp_path / "held.txt"
+    r = run_cli("ltl-sample", "--props", "p0..p3", "--all", "--exclude", base, "--note",
+                "why", "-o", out)
+    assert r.code == 0, r.err
+    text = out.read_text().splitlines()
+    assert "--exclude base.txt" in text[0] and text[2] == "# why"
+    held, rest = formulas(out), formulas(base)
+    assert held and _apart(held, rest)
+    r = run_cli("ltl-sample", "--props", "p0..p3", "--n", "1", "--exclude",
+                tmp_path / "missing.txt")
+    assert r.code == 2 and "no such task file" in r.err

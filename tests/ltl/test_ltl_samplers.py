@@ -117,3 +117,52 @@ def test_maze2d_task_set():
     assert maze2d_task_set(seed=1) != (train, test)
     f = Until(Not(Prop("p0")), Prop("p1"))
     assert f in train  # every depth-1 formula is a training task
+
+
+def test_one_step_is_progression_on_each_single_region():
+    from doppler_cli.ltl import progress
+    from doppler_cli.ltl.samplers import one_step
+
+    f = parse("~p0 U (p1 & (~p2 U p3))")
+    # Regions are disjoint: the empty letter and each proposition alone.
+    want = {progress(f, frozenset(s)) for s in [(), ("p0",), ("p1",), ("p2",), ("p3",)]}
+    assert one_step(f, ["p0", "p1", "p2", "p3"]) == want - {parse("true"), parse("false")}
+    assert parse("(~p2 U p3) | (~p0 U (p1 & (~p2 U p3)))") in one_step(f, ["p0"])
+
+
+def test_exclude_keeps_formulas_and_their_steps_out_both_ways():
+    from doppler_cli.ltl.samplers import exclusion_filter, one_step
+
+    excluded = [parse("~p0 U p1"), parse("~p2 U (p3 & (~p0 U p1))")]
+    allowed = exclusion_filter(excluded, P6)
+    assert not allowed(parse("~p0 U p1"))  # as written
+    # A step of an excluded formula.
+    assert not allowed(parse("(~p0 U p1) | (~p2 U (p3 & (~p0 U p1)))"))
+    # A formula that steps into an excluded one ("p3 & ~p0 U p1" reached, then ~p0 U p1).
+    assert not allowed(parse("(~p0 U p1) | (~p4 U p5)"))
+    assert allowed(parse("~p1 U p0"))
+    drawn = sample("until", P6, 40, 0, quota={2: 40}, exclude=excluded)
+    banned = set(excluded).union(*(one_step(g, P6) for g in excluded))
+    assert len(set(drawn)) == 40 and not set(drawn) & banned
+    assert all(not one_step(f, P6) & set(excluded) for f in drawn)
+
+
+def test_exclude_none_draws_what_the_seed_always_drew():
+    assert sample("until", P6, 20, 3, exclude=[]) == sample("until", P6, 20, 3)
+
+
+def test_until_revisit_template():
+    from doppler_cli.ltl.samplers import enumerate_all as enum
+
+    p4 = ["a", "b", "c", "d"]
+    every = enum("until-revisit", p4)
+    assert len(every) == len(set(every)) == 48  # 4*3*2 propositions x 2 kinds
+    assert parse("~a U (b & (~a U c))") in every and parse("~a U (b & (~c U a))") in every
+    plain = set(enum("until", p4))
+    assert not plain & set(every)
+    for f in every:
+        assert formula_depth(f) == 2 and len(propositions_of(f)) == 3
+    drawn = sample("until-revisit", p4, 10, 0)
+    assert len(set(drawn)) == 10 and set(drawn) <= set(every)
+    with pytest.raises(ValueError, match="3 distinct"):
+        enum("until-revisit", ["a", "b"])
