@@ -12,6 +12,12 @@ columns :data:`COLUMNS`:
   when the episode ended with the formula still undecided (it does not count as satisfied);
 * ``steps`` -- env steps of the episode.
 
+and after them :data:`EXTRA_COLUMNS`, so the file alone regenerates ``summary.json``
+(``doppler report --episodes``): ``score`` (PushT's episode score, empty where undefined),
+``limit_verdict`` (the verdict at the env's D4RL episode limit), ``replans`` and
+``perturbations`` (rollout rows; empty on plan rows) and ``settings`` (the group's planner
+settings as JSON: ζ, M, the option rule, ...).
+
 Rows are sorted by every column before ``mode``, so two reports over the same episodes give
 the same bytes whatever order their inputs came in.
 """
@@ -27,10 +33,20 @@ from typing import Any
 
 from .metrics import Group
 
-__all__ = ["COLUMNS", "episode_rows", "read_episodes", "satisfaction_table", "write_episodes"]
+__all__ = ["COLUMNS", "EXTRA_COLUMNS", "episode_rows", "read_episodes", "satisfaction_table",
+           "write_episodes"]
 
 COLUMNS = ("env", "method", "label", "condition", "seed", "split", "task", "formula", "start",
            "mode", "verdict", "steps")
+EXTRA_COLUMNS = ("score", "limit_verdict", "replans", "perturbations", "settings")
+
+
+def _num(meta: Mapping[str, Any], name: str, i: int) -> str:
+    """A per-episode number as text, empty where the results lack it or it is undefined."""
+    if name not in meta:
+        return ""
+    v = float(meta[name][i])
+    return "" if v != v else repr(v) if name.endswith("score") else str(int(v))
 
 
 def _verdict(verdict: str, end: str) -> str:
@@ -42,8 +58,11 @@ def _verdict(verdict: str, end: str) -> str:
 def episode_rows(groups: Iterable[Group]) -> list[dict[str, Any]]:
     """The rows of every counted episode of ``groups`` (plan rows only where the results
     carry the plan's outcome)."""
+    import json
+
     rows: list[dict[str, Any]] = []
     for g in groups:
+        settings = json.dumps(getattr(g, "settings", {}) or {}, sort_keys=True)
         for rs, i in g.sources:
             m = rs.meta
             base = {"env": g.env_id, "method": g.method, "label": g.label,
@@ -53,10 +72,17 @@ def episode_rows(groups: Iterable[Group]) -> list[dict[str, Any]]:
             if str(m["plan_verdict"][i]):
                 rows.append({**base, "mode": "plan",
                              "verdict": _verdict(str(m["plan_verdict"][i]), str(m["plan_end"][i])),
-                             "steps": int(m["plan_steps"][i])})
+                             "steps": int(m["plan_steps"][i]),
+                             "score": _num(m, "plan_score", i),
+                             "limit_verdict": str(m.get("plan_verdict_limit",
+                                                        m["plan_verdict"])[i]),
+                             "replans": "", "perturbations": "", "settings": settings})
             rows.append({**base, "mode": "rollout",
                          "verdict": _verdict(str(m["verdict"][i]), str(m["end"][i])),
-                         "steps": int(m["steps"][i])})
+                         "steps": int(m["steps"][i]), "score": _num(m, "score", i),
+                         "limit_verdict": str(m.get("verdict_limit", m["verdict"])[i]),
+                         "replans": _num(m, "replans", i),
+                         "perturbations": _num(m, "perturbations", i), "settings": settings})
     rows.sort(key=lambda r: tuple(r[c] for c in COLUMNS))
     return rows
 
@@ -65,10 +91,11 @@ def write_episodes(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike[st
     """Write ``rows`` as CSV (gzip when the name ends in ``.gz``, with a fixed mtime so the
     bytes depend on the rows only). Not atomic by itself: callers write into a temp folder."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(COLUMNS), lineterminator="\n")
+    fields = [*COLUMNS, *EXTRA_COLUMNS]
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({c: row[c] for c in COLUMNS})
+        writer.writerow({c: row.get(c, "") for c in fields})
     data = buf.getvalue().encode()
     if str(path).endswith(".gz"):
         with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0,
@@ -81,13 +108,30 @@ def write_episodes(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike[st
 
 def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """The rows of an ``episodes.csv`` (or ``.csv.gz``), with ``seed``, ``start`` and
-    ``steps`` as ints."""
+    ``steps`` as ints (the extra columns as text, empty where a file lacks them); InputError
+    naming the file and line for a file that is not one."""
+    from doppler_cli.errors import InputError
+
     opener = gzip.open if str(path).endswith(".gz") else open
-    with opener(path, "rt", newline="") as f:  # type: ignore[operator]
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        for c in ("seed", "start", "steps"):
-            r[c] = int(r[c])
+    try:
+        with opener(path, "rt", newline="") as f:  # type: ignore[operator]
+            reader = csv.DictReader(f)
+            missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise InputError(f"not an episodes file (no column {missing[0]!r})",
+                                 path=str(path))
+            rows = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise InputError(f"cannot read episodes file ({e})", path=str(path)) from e
+    for k, r in enumerate(rows):
+        for c in EXTRA_COLUMNS:
+            r[c] = r.get(c) or ""
+        try:
+            for c in ("seed", "start", "steps"):
+                r[c] = int(r[c])
+        except (TypeError, ValueError):
+            raise InputError(f"field {c!r} is not an integer", path=str(path),
+                             line=k + 2) from None
     return rows
 
 

@@ -20,8 +20,8 @@ Per split and seed, for planning (``plan``) and rollout (``roll``):
   results; ``planning.results``): ``plan_score`` on the imagined plan, ``roll_score`` in the
   simulator; undefined for envs without a task reward (NaN in the results).
 
-Across seeds each metric is reported as mean and population std (``numpy.std``), with the
-number of seeds; a metric undefined for a seed (no satisfied episode: no steps) is left out.
+Across seeds each metric is reported as mean and sample std (ddof = 1; None for one seed), with
+the number of seeds; a metric undefined for a seed (no satisfied episode: no steps) is left out.
 """
 
 from __future__ import annotations
@@ -85,12 +85,11 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 
 
 # Settings a stage may deploy while its rows still stand beside the paper's figures of the
-# method (the label still names them): how the planner chooses among the method's own
-# candidates (plan --option-select; stages/pusht.sh and the office stage do), and ζ, the
-# diversity guidance scale of Algorithm 2, which the paper gives only as a schedule {ζ_i}
-# without values (plan --zeta; the quadruped stage deploys 0.5). M stays a variant: the paper
-# compares its methods at one M.
-DEPLOYABLE_SETTINGS = ("select", "zeta")
+# method (the label still names them): ζ, the diversity guidance scale of Algorithm 2, which
+# the paper gives only as a schedule {ζ_i} without values (plan --zeta). Another decision rule
+# (plan --option-select progress) is not Algorithm 1 (argmax Q1) and M is the paper's 4: rows
+# with either are extra rows with their own label, never beside the paper's figures.
+DEPLOYABLE_SETTINGS = ("zeta",)
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:
@@ -265,13 +264,15 @@ def seed_metrics(meta: Mapping[str, np.ndarray]) -> dict[str, float | None]:
 
 def aggregate(per_seed: Mapping[int, Mapping[str, float | None]]
               ) -> dict[str, dict[str, float | int | None]]:
-    """Mean and population std over seeds of every metric (undefined values left out)."""
+    """Mean and sample std (ddof = 1; None for one seed) over seeds of every metric (undefined
+    values left out)."""
     out: dict[str, dict[str, float | int | None]] = {}
     for name in METRICS:
         vals = [v[name] for v in per_seed.values() if v.get(name) is not None]
         if vals:
             arr = np.asarray(vals, dtype=np.float64)
-            out[name] = {"mean": float(arr.mean()), "std": float(arr.std()), "seeds": len(vals)}
+            std = float(arr.std(ddof=1)) if arr.size >= 2 else None
+            out[name] = {"mean": float(arr.mean()), "std": std, "seeds": len(vals)}
         else:
             out[name] = {"mean": None, "std": None, "seeds": 0}
     return out

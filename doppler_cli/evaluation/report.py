@@ -121,10 +121,12 @@ def _splits(groups: Sequence[Group]) -> list[str]:
 
 
 def fmt(stat: Mapping[str, Any] | None, digits: int = 1) -> str:
-    """``95.3 ± 0.8``, or ``-`` when undefined."""
+    """``95.3 ± 0.8`` (sample std over seeds), ``95.3 ± —`` for one seed, or ``-`` when
+    undefined."""
     if not stat or stat.get("mean") is None:
         return "-"
-    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+    std = "—" if stat.get("std") is None else f"{stat['std']:.{digits}f}"
+    return f"{stat['mean']:.{digits}f} ± {std}"
 
 
 def _fmt_paper(stat: Stat | None, digits: int = 1) -> str:

@@ -9,6 +9,7 @@ import numpy as np
 
 from doppler_cli.evaluation.episodes import (
     COLUMNS,
+    EXTRA_COLUMNS,
     episode_rows,
     read_episodes,
     satisfaction_table,
@@ -38,7 +39,7 @@ def test_rows_follow_the_three_verdicts() -> None:
     roll = [r for r in rows if r["mode"] == "rollout"]
     assert [r["verdict"] for r in sorted(roll, key=lambda r: r["steps"])] == \
         ["satisfied", "violated", "open"]
-    assert len(rows) == 6 and all(tuple(r) == COLUMNS for r in rows)
+    assert len(rows) == 6 and all(tuple(r) == COLUMNS + EXTRA_COLUMNS for r in rows)
 
 
 def test_no_plan_rows_without_a_plan_outcome() -> None:
@@ -52,7 +53,7 @@ def test_written_bytes_do_not_depend_on_input_order(tmp_path) -> None:
     write_episodes(episode_rows([b, a]), tmp_path / "2.csv.gz")
     assert (tmp_path / "1.csv.gz").read_bytes() == (tmp_path / "2.csv.gz").read_bytes()
     text = gzip.decompress((tmp_path / "1.csv.gz").read_bytes()).decode()
-    assert text.splitlines()[0] == ",".join(COLUMNS)
+    assert text.splitlines()[0] == ",".join(COLUMNS + EXTRA_COLUMNS)
     back = read_episodes(tmp_path / "1.csv.gz")
     assert back == episode_rows([a, b])
 

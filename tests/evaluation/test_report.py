@@ -91,9 +91,9 @@ def _train(groups):
 
 def test_rates_are_per_seed_then_mean_and_std(two_seeds):
     s = _train(group_metrics(load_results(two_seeds)))
-    # rollout: seed 0 2/3, seed 1 1/3 -> 50 ± 16.67 (population std)
+    # rollout: seed 0 2/3, seed 1 1/3 -> 50 ± 23.57 (sample std, ddof = 1: 100/6 * sqrt 2)
     assert s["roll_sat"]["mean"] == pytest.approx(50.0)
-    assert s["roll_sat"]["std"] == pytest.approx(100 / 6)
+    assert s["roll_sat"]["std"] == pytest.approx(100 / 6 * 2 ** 0.5)
     assert s["roll_sat"]["seeds"] == 2
     # failure = went false: seed 0 1/3, seed 1 1/3 (the open one is not a failure)
     assert s["roll_fail"]["mean"] == pytest.approx(100 / 3)
@@ -164,7 +164,7 @@ def test_table_one_layout_and_the_paper_column(two_seeds):
                               "Paper plan / rollout"]
     (row,) = t1.rows
     assert row[:3] == ["maze2d-medium", "doppler", "nominal"]
-    assert row[4] == "50.0 ± 16.7"
+    assert row[4] == "50.0 ± 23.6"
     assert "95.3 ± 0.8 / 90.2 ± 3.3" in row[-1] and "95.7 ± 0.6 / 89.6 ± 2.1" in row[-1]
 
 
@@ -174,7 +174,7 @@ def test_report_command_writes_tables_summary_and_figures(tmp_path, two_seeds, c
     cap = capsys.readouterr()
     line = json.loads(cap.out)
     assert line["groups"][0]["train"]["rollout"] == pytest.approx(50.0)
-    assert "Satisfaction rate" in cap.err and "50.0 ± 16.7" in cap.err
+    assert "Satisfaction rate" in cap.err and "50.0 ± 23.6" in cap.err
     md = (out / "report.md").read_text()
     assert "Table I layout" in md and "satisfaction.png" in md
     pngs = sorted(p.name for p in out.glob("*.png"))
@@ -336,10 +336,10 @@ def test_table_two_rows_method_by_ltl_set_with_score(tmp_path):
     assert t2.columns[:4] == ["Method", "LTL set", "Satisf. rate (%)", "Score"]
     rows = {(r[0], r[1]): r for r in t2.rows}
     # doppler train: sat 50% both seeds; score per seed mean(0.2, 0.4) = 0.3, mean(0.6, 0.4)
-    # = 0.5 -> 0.400 ± 0.100
-    assert rows[("doppler", "Training")][2:4] == ["50.0 ± 0.0", "0.400 ± 0.100"]
-    assert rows[("doppler", "Test")][2:4] == ["100.0 ± 0.0", "0.700 ± 0.200"]
-    assert rows[("diffusion-policy", "Training")][3] == "0.100 ± 0.000"
+    # = 0.5 -> 0.400 ± 0.141 (sample std)
+    assert rows[("doppler", "Training")][2:4] == ["50.0 ± 0.0", "0.400 ± 0.141"]
+    assert rows[("doppler", "Test")][2:4] == ["100.0 ± 0.0", "0.700 ± 0.283"]
+    assert rows[("diffusion-policy", "Training")][3] == "0.100 ± —"  # one seed
     # the paper's pair
     assert rows[("doppler", "Training")][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
     assert rows[("diffusion-policy", "Test")][4:] == ["32.8 ± 1.5", "0.385 ± 0.028"]
@@ -353,14 +353,16 @@ def test_table_two_rows_method_by_ltl_set_with_score(tmp_path):
     assert g["paper"]["train"]["roll_score"] == [0.386, 0.022]
 
 
-def test_a_deployed_selection_rule_keeps_the_papers_figures_and_other_variants_do_not(tmp_path):
-    # stages/pusht.sh plans doppler with --option-select progress: still DOPPLER's proposals
-    # and critic, so Table II puts the paper's DOPPLER pair beside it; so does another ζ (the
-    # paper gives Algorithm 2's scale no value); M = 8 is a variant.
+def test_only_the_papers_rule_gets_the_papers_figures_and_zeta_stays_deployable(tmp_path):
+    # --option-select progress is not Algorithm 1 (argmax Q1): an extra row with its own
+    # label, never beside the paper's figure; another ζ is (the paper gives Algorithm 2's
+    # scale no value); M = 8 is a variant.
     eps = [("a:1#0", "train", S, "true", 10, S, "true", 9)]
     prog = {"m": 4, "zeta": 1.0, "select": "progress"}
     paths = [_fake_env_results(tmp_path / "p.zarr", "pusht", "doppler", 0, eps, [0.5],
                                settings=prog),
+             _fake_env_results(tmp_path / "a1.zarr", "pusht", "doppler", 0, eps, [0.5],
+                               settings={"m": 4, "zeta": 0.5}),
              _fake_env_results(tmp_path / "m8.zarr", "pusht", "doppler", 0, eps, [0.5],
                                settings={**prog, "m": 8}),
              _fake_env_results(tmp_path / "z.zarr", "pusht", "doppler", 0, eps, [0.5],
@@ -368,8 +370,9 @@ def test_a_deployed_selection_rule_keeps_the_papers_figures_and_other_variants_d
     report = build_report(group_metrics(load_results(paths)), paper=True)
     (t2,) = [t for t in report.tables if "Table II layout" in t.title]
     rows = {r[0]: r for r in t2.rows}
-    assert rows["doppler (select=progress)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
-    assert rows["doppler (select=progress, zeta=0.5)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
+    assert rows["doppler (select=progress)"][4:] == ["-", "-"]
+    assert rows["doppler (select=progress, zeta=0.5)"][4:] == ["-", "-"]
+    assert rows["doppler (zeta=0.5)"][4:] == ["87.4 ± 0.8", "0.386 ± 0.022"]
     assert rows["doppler (m=8, select=progress)"][4:] == ["-", "-"]
 
 
@@ -389,6 +392,6 @@ def test_table_three_rows_env_by_method_nominal_and_perturbed(tmp_path):
     assert t3.columns == ["Env", "Method", "LTL set", "LTL", "Perturbation", "Paper LTL",
                           "Paper perturbation"]
     assert t3.rows == [
-        ["quadruped-lab", "doppler", "All", "75.0 ± 0.0", "50.0 ± 0.0", "95 ± 0", "95 ± 0"],
-        ["quadruped-office", "ltldog-s", "All", "75.0 ± 0.0", "-", "30 ± 0", "15 ± 0"]]
+        ["quadruped-lab", "doppler", "All", "75.0 ± —", "50.0 ± —", "95 ± 0", "95 ± 0"],
+        ["quadruped-office", "ltldog-s", "All", "75.0 ± —", "-", "30 ± 0", "15 ± 0"]]
     assert not [t for t in report.tables if "Table II layout" in t.title]

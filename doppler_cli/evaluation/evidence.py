@@ -1,0 +1,106 @@
+"""The report's statistics table: per row (env, label, condition, split) the seed-averaged
+mean, the sample std over seeds, the task-bootstrap 95% interval (:mod:`.stats`), the paired
+difference to the paper's method on shared episodes, and the paper's figure with the verdict
+(above / level / below) only beside rows that run the paper's method.
+
+Made from episode rows (:mod:`.episodes`), so a report over rollout results and a report over
+its ``episodes.csv`` give the same numbers. Quantities, in % for rates:
+
+* ``plan_sat`` / ``roll_sat`` -- satisfaction of the planned and the rolled-out episodes;
+* ``roll_score`` -- PushT's episode score (rows whose ``score`` is defined), mean per episode.
+
+The paired reference of a row is the group of the same env, condition and split whose method
+is ``doppler`` at the paper's settings (:func:`.metrics.paper_comparable`): Algorithm 1 + 2
+as published, argmax Q1 over M = 4 diversity-guided options. Only such rows, and baselines at
+their default settings, get the paper's figure.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+from .metrics import paper_comparable
+from .stats import Estimate, bootstrap_rate, paired_difference, versus_paper
+
+__all__ = ["PAPER_METHOD", "QUANTITIES", "evidence_rows"]
+
+PAPER_METHOD = "doppler"
+QUANTITIES = (("plan_sat", "plan"), ("roll_sat", "rollout"), ("roll_score", "rollout"))
+_SPLIT_ORDER = {"train": 0, "test": 1, "val": 2, "all": 3}
+
+Values = dict[int, dict[str, list[float]]]
+
+
+def _values(rows: Iterable[Mapping[str, Any]]) -> dict[tuple[Any, ...], dict[str, Values]]:
+    """(env, method, settings, condition, split) -> quantity -> seed -> task -> per-start."""
+    out: dict[tuple[Any, ...], dict[str, dict[int, dict[str, list[tuple[int, float]]]]]] = {}
+    for r in rows:
+        settings = json.dumps(json.loads(r.get("settings") or "{}"), sort_keys=True)
+        key = (r["env"], r["method"], settings, r["condition"], r["split"])
+        q = out.setdefault(key, {})
+        seed, task, start = int(r["seed"]), r["task"], int(r["start"])
+        sat = float(r["verdict"] == "satisfied")
+        name = "plan_sat" if r["mode"] == "plan" else "roll_sat"
+        q.setdefault(name, {}).setdefault(seed, {}).setdefault(task, []).append((start, sat))
+        if r["mode"] == "rollout" and (r.get("score") or "") != "":
+            q.setdefault("roll_score", {}).setdefault(seed, {}).setdefault(task, []).append(
+                (start, float(r["score"])))
+    return {k: {n: {s: {t: [v for _, v in sorted(vals)] for t, vals in tasks.items()}
+                    for s, tasks in seeds.items()} for n, seeds in q.items()}
+            for k, q in out.items()}
+
+
+def _est(e: Estimate | None, scale: float) -> dict[str, Any] | None:
+    if e is None:
+        return None
+    e = e.scaled(scale)
+    return {"mean": e.mean, "std": e.std, "ci_low": e.low, "ci_high": e.high,
+            "seeds": e.seeds, "episodes": e.episodes}
+
+
+def evidence_rows(rows: Sequence[Mapping[str, Any]],
+                  paper_numbers: Any, label_of: Any) -> list[dict[str, Any]]:
+    """One dict per (env, method, settings, condition, split): ``label``, ``settings``,
+    ``tasks``, and per quantity ``{mean, std (ddof = 1; None for one seed), ci_low, ci_high,
+    seeds, episodes, paper, verdict, paired}`` (``paired``: the difference to the paper's
+    method on shared episodes with its interval, None for the paper's row itself or without
+    one). ``paper_numbers(env, method, condition)`` gives the paper's figures,
+    ``label_of(method, settings)`` the row label."""
+    values = _values(rows)
+    refs = {(k[0], k[3], k[4]): v for k, v in values.items()
+            if k[1] == PAPER_METHOD and paper_comparable(k[1], json.loads(k[2]))}
+    out = []
+    for key in sorted(values, key=lambda k: (k[0], k[1], k[2], k[3],
+                                             _SPLIT_ORDER.get(k[4], 9), k[4])):
+        env, method, settings_text, condition, split = key
+        settings = json.loads(settings_text)
+        comparable = paper_comparable(method, settings)
+        ref = refs.get((env, condition, split))
+        is_ref = comparable and method == PAPER_METHOD
+        paper = paper_numbers(env, method, condition).get(split, {}) if comparable else {}
+        row: dict[str, Any] = {"env": env, "method": method, "label": label_of(method, settings),
+                               "settings": settings, "condition": condition, "split": split,
+                               "paper_method": comparable}
+        q = values[key]
+        any_q = next(iter(q.values()))
+        row["tasks"] = len({t for tasks in any_q.values() for t in tasks})
+        for name, _mode in QUANTITIES:
+            if name not in q:
+                row[name] = None
+                continue
+            scale = 1.0 if name == "roll_score" else 100.0
+            est = bootstrap_rate(q[name])
+            cell = _est(est, scale)
+            fig = paper.get(name)
+            cell["paper"] = None if fig is None else fig[0]
+            cell["verdict"] = versus_paper(est.scaled(scale) if est else None,
+                                           None if fig is None else fig[0])
+            pair = None
+            if ref is not None and not is_ref and name in ref:
+                pair = _est(paired_difference(q[name], ref[name]), scale)
+            cell["paired"] = pair
+            row[name] = cell
+        out.append(row)
+    return out
