@@ -12,7 +12,11 @@ from doppler_cli.commands._options import force_option
 
 
 @click.command("report")
-@click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=True))
+@click.argument("results", nargs=-1, type=click.Path(dir_okay=True))
+@click.option("--episodes", "episodes_file", default=None, type=click.Path(dir_okay=False),
+              help="Make the report from an episodes.csv(.gz) alone (no RESULTS): the "
+                   "committed per-episode data regenerates summary.json and report.md; "
+                   "trajectory figures and videos are skipped.")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
               help="Report directory to write: report.md, report.html, summary.json and the "
                    "figures.")
@@ -25,8 +29,8 @@ from doppler_cli.commands._options import force_option
               help="Show the rollout videos found next to the inputs (RESULTS.videos/, from "
                    "`rollout --videos N`) in report.html.")
 @force_option
-def report_command(results: tuple[str, ...], output: str, paper: bool, figures: bool,
-                   videos: bool, force: bool) -> None:
+def report_command(results: tuple[str, ...], episodes_file: str | None, output: str,
+                   paper: bool, figures: bool, videos: bool, force: bool) -> None:
     """Report RESULTS (rollout results datasets or shard part directories; any mix of
     methods, envs, seeds and conditions) in the paper's Table I layout: env x method rows,
     planning and rollout satisfaction on the train and test tasks as mean ± std over seeds,
@@ -46,19 +50,29 @@ def report_command(results: tuple[str, ...], output: str, paper: bool, figures: 
     from doppler_cli.artifacts.atomic import check_not_input, refuse_existing
     from doppler_cli.artifacts.jsonl import dumps_record
     from doppler_cli.console import err_console
+    from doppler_cli.errors import InputError
     from doppler_cli.evaluation.metrics import load_results
     from doppler_cli.evaluation.report import rich_tables, write_report
 
-    check_not_input(output, results)
+    if bool(results) == bool(episodes_file):
+        raise InputError("give RESULTS or --episodes FILE (one of them)")
+    inputs = list(results) if results else [episodes_file]
+    check_not_input(output, inputs)
     refuse_existing(output, force)
+    rows = None
+    if episodes_file:
+        from doppler_cli.evaluation.episodes import read_episodes
+
+        rows = read_episodes(episodes_file)
     sets = load_results(results)
     provenance = make_provenance(argv=None, seed=None, config={"paper": paper,
                                                                "figures": figures,
                                                                "videos": videos},
-                                 inputs=list(results))
+                                 inputs=inputs)
     provenance.pop("created", None)  # the report is a function of its inputs only
     report, out = write_report(output, sets, paper=paper, figures=figures, force=force,
-                               provenance=provenance, videos=videos)
+                               provenance=provenance, videos=videos, episodes=rows,
+                               episodes_path=episodes_file)
     from rich.console import Console
 
     # Wide tables: a log file or a pipe gets them unwrapped, a terminal at its own width.

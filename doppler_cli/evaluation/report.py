@@ -327,8 +327,9 @@ def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
 
 def notes(report: Report) -> str:
     """The paragraph under the tables that says what the numbers are."""
-    return ("Mean ± std over seeds (population std); rates in %, steps of satisfied "
-            "episodes. P = planning (options chained on the model's predictions), R = "
+    return ("Mean ± std over seeds (sample std, ddof = 1; — for one seed); rates in %, "
+            "steps of satisfied episodes. P = planning (options chained on the model's "
+            "predictions), R = "
             "rollout (closed loop in the simulator). Failure = the formula became false; "
             "sat@limit = satisfied within the env's D4RL episode limit."
             + (" PushT score = mean over episodes of the episode's max "
@@ -336,18 +337,67 @@ def notes(report: Report) -> str:
                    g.env_id in PUSHT_ENVS for g in report.groups) else ""))
 
 
+def _ci(cell: Mapping[str, Any] | None, digits: int = 1) -> str:
+    """``90.2 ± 3.3 [86.0, 94.1]``: mean, sample std over seeds, 95% task-bootstrap CI."""
+    if not cell:
+        return "-"
+    std = "—" if cell["std"] is None else f"{cell['std']:.{digits}f}"
+    return (f"{cell['mean']:.{digits}f} ± {std} "
+            f"[{cell['ci_low']:.{digits}f}, {cell['ci_high']:.{digits}f}]")
+
+
+def evidence_table(rows: Sequence[Mapping[str, Any]]) -> Table:
+    """The statistics of :mod:`.evidence`, one line per (env, label, condition, split)."""
+    out = []
+    for r in rows:
+        settings = ", ".join(f"{k}={v}" for k, v in sorted(r["settings"].items())) or "-"
+        roll = r.get("roll_sat") or {}
+        pair = roll.get("paired")
+        paper_cell = "-"
+        if roll.get("paper") is not None:
+            paper_cell = f"{roll['paper']:.1f} ({roll['verdict']})"
+        out.append([r["env"], r["label"], r["condition"], r["split"], settings,
+                    str(r["tasks"]), str(roll.get("seeds", "-")),
+                    str(roll.get("episodes", "-")), _ci(r.get("plan_sat")), _ci(roll),
+                    _ci(r.get("roll_score"), 3), _ci(pair), paper_cell])
+    return Table("Statistics: mean ± sample std over seeds (ddof = 1) [95% CI, tasks "
+                 "resampled within seeds]", ["Env", "Method", "Condition", "Split",
+                                             "Settings", "Tasks", "Seeds", "Episodes",
+                                             "Plan sat.", "Rollout sat.", "Score",
+                                             "Rollout Δ vs doppler", "Paper rollout (verdict)"],
+                 out, lead=5)
+
+
 def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], *,
                  paper: bool = False, figures: bool = True, force: bool = False,
-                 provenance: Mapping[str, Any] | None = None, videos: bool = True
-                 ) -> tuple[Report, Path]:
+                 provenance: Mapping[str, Any] | None = None, videos: bool = True,
+                 episodes: Sequence[Mapping[str, Any]] | None = None,
+                 episodes_path: str | None = None) -> tuple[Report, Path]:
     """Compute everything and write the report directory atomically: report.md,
-    summary.json, the figures and report.html (with the inputs' rollout videos unless
-    ``videos`` is False; :mod:`.report_html`); returns the report."""
+    summary.json (with the statistics of :mod:`.evidence`), episodes.csv, the figures and
+    report.html (with the inputs' rollout videos unless ``videos`` is False;
+    :mod:`.report_html`); returns the report. With ``episodes`` (rows of an episodes file,
+    ``results`` empty) the report is made from them alone: no trajectory figures, no
+    videos."""
     from doppler_cli.artifacts import atomic_output
     from doppler_cli.artifacts.jsonutil import pretty_json
 
-    groups = group_metrics(results)
+    from .episodes import episode_rows, write_episodes
+    from .evidence import evidence_rows
+    from .metrics import method_label
+
+    if episodes is not None:
+        from .from_episodes import groups_from_rows
+
+        groups = groups_from_rows(episodes)
+        rows = list(episodes)
+        videos = False
+    else:
+        groups = group_metrics(results)
+        rows = episode_rows(groups)
+    evidence = evidence_rows(rows, paper_numbers, method_label)
     report = build_report(groups, paper=paper)
+    report.tables.append(evidence_table(evidence))
     out = Path(out_dir)
     with atomic_output(out, force=force, is_dir=True) as tmp:
         made: list[tuple[str, str]] = []
@@ -356,9 +406,14 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
 
             made.append(("Satisfaction", satisfaction_bars(report, tmp / "satisfaction.png",
                                                            paper=paper)))
-            for title, name in trajectory_figures(report, tmp):
-                made.append((title, name))
+            if episodes is None:  # trajectories are not in an episodes file
+                for title, name in trajectory_figures(report, tmp):
+                    made.append((title, name))
+        write_episodes(rows, tmp / "episodes.csv")
         body = summary(report, results)
+        body["statistics"] = evidence
+        if episodes_path is not None:
+            body["inputs"] = [{"episodes": episodes_path, "rows": len(rows)}]
         if provenance is not None:
             body["provenance"] = dict(provenance)
         (tmp / "summary.json").write_text(pretty_json(body), encoding="utf-8")
@@ -372,6 +427,8 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         md += ["## Inputs", ""]
         md += [f"- `{r.path}`: {r.env_id}, {r.method}, {r.condition}, "
                f"{len(r.meta['task'])} episodes" for r in results]
+        if episodes_path is not None:
+            md.append(f"- `{episodes_path}`: {len(rows)} episode rows")
         (tmp / "report.md").write_text("\n".join(md) + "\n", encoding="utf-8")
         from .report_html import write_html
 

@@ -395,3 +395,23 @@ def test_table_three_rows_env_by_method_nominal_and_perturbed(tmp_path):
         ["quadruped-lab", "doppler", "All", "75.0 ± —", "50.0 ± —", "95 ± 0", "95 ± 0"],
         ["quadruped-office", "ltldog-s", "All", "75.0 ± —", "-", "30 ± 0", "15 ± 0"]]
     assert not [t for t in report.tables if "Table II layout" in t.title]
+
+
+def test_episodes_csv_alone_regenerates_the_tables_and_statistics(tmp_path, two_seeds):
+    out = tmp_path / "a"
+    assert main(["report", *map(str, two_seeds), "-o", str(out), "--paper",
+                 "--no-figures", "--no-videos"]) == 0
+    again = tmp_path / "b"
+    assert main(["report", "--episodes", str(out / "episodes.csv"), "-o", str(again),
+                 "--paper", "--no-figures"]) == 0
+    a = json.loads((out / "summary.json").read_text())
+    b = json.loads((again / "summary.json").read_text())
+    assert a["tables"] == b["tables"] and a["statistics"] == b["statistics"]
+    row = [r for r in a["statistics"] if r["split"] == "train"][0]
+    roll = row["roll_sat"]
+    # seeds 2/3 and 1/3 -> 50, sample std 23.57; the CI holds the mean; the paper's row.
+    assert roll["mean"] == pytest.approx(50.0) and roll["std"] == pytest.approx(23.57, abs=0.01)
+    assert roll["ci_low"] <= 50.0 <= roll["ci_high"] and roll["paper"] == 90.2
+    assert roll["verdict"] == ("below" if roll["ci_high"] < 90.2 else "level")
+    assert row["paper_method"] and roll["paired"] is None
+    assert main(["report", "-o", str(tmp_path / "c")]) == 2
