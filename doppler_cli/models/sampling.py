@@ -142,6 +142,25 @@ def _onednn(enabled: bool) -> Iterator[None]:
         torch.backends.mkldnn.enabled = old
 
 
+@contextlib.contextmanager
+def frozen(*modules: torch.nn.Module) -> Iterator[None]:
+    """Parameters of ``modules`` not requiring grad for a block (restored after it).
+
+    Guidance differentiates the objective with respect to the sample only; with the weights
+    marked as not requiring grad, autograd neither records their edges nor keeps what their
+    gradients would need. The gradient with respect to the sample is computed by the same
+    kernels either way, so the floats are the same.
+    """
+    params = [p for mod in modules for p in mod.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
 def _view(x: Tensor, b: int, m: int) -> Tensor:
     """Channels layout (B*M, D, H) -> the guide's (B, M, H, D) view."""
     return x.view(b, m, x.shape[1], x.shape[2]).transpose(2, 3)
@@ -235,7 +254,8 @@ def sample(
     coef1, coef2, std = model.coef1, model.coef2, model.std
 
     native = _prefer_native_conv(model, n, device)
-    with torch.inference_mode(not guided), torch.no_grad(), _onednn(not native):
+    with torch.inference_mode(not guided), torch.no_grad(), _onednn(not native), \
+            frozen(*((model,) if guided else ())):
         cond = model.start_condition(start_obs.to(device=device, dtype=torch.float32))
         if m > 1:
             cond = cond.repeat_interleave(m, dim=0)

@@ -12,6 +12,9 @@ Sampling evaluates the same net 16 times at 16 fixed diffusion steps, and every 
 bias ``Linear(Mish(time_mlp(t)))`` depends on the step alone, so :meth:`TemporalUnet.time_features`
 computes them once for all steps and :meth:`TemporalUnet.forward` accepts them precomputed:
 that removes ~15 small ops per denoiser call, which is what one decision's latency is made of.
+For the same reason the blocks call ``torch.nn.functional`` on their submodules' parameters
+instead of calling the submodules: the same kernels with the same arguments (so the same
+floats), without ``nn.Module.__call__``'s dispatch around each of the ~100 small ops.
 """
 
 from __future__ import annotations
@@ -44,7 +47,9 @@ class Conv1dBlock(nn.Module):
         self.norm = nn.GroupNorm(n_groups, c_out)
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.mish(self.norm(self.conv(x)))
+        c, g = self.conv, self.norm
+        y = F.conv1d(x, c.weight, c.bias, c.stride, c.padding, c.dilation, c.groups)
+        return F.mish(F.group_norm(y, g.num_groups, g.weight, g.bias, g.eps))
 
 
 class ResidualTemporalBlock(nn.Module):
@@ -62,8 +67,11 @@ class ResidualTemporalBlock(nn.Module):
         return self.time_linear(F.mish(t_emb)).unsqueeze(-1)
 
     def forward(self, x: Tensor, bias: Tensor) -> Tensor:
-        out = self.block2(self.block1(x) + bias)
-        return out + self.residual(x)
+        out = self.block2.forward(self.block1.forward(x) + bias)
+        res = self.residual
+        if isinstance(res, nn.Conv1d):
+            return out + F.conv1d(x, res.weight, res.bias)
+        return out + x
 
 
 class TemporalUnet(nn.Module):
@@ -143,21 +151,25 @@ class TemporalUnet(nn.Module):
         k = 0
         skips = []
         for r1, r2, down in self.downs:
-            x = r1(x, feats[k])
-            x = r2(x, feats[k + 1])
+            x = r1.forward(x, feats[k])
+            x = r2.forward(x, feats[k + 1])
             k += 2
             skips.append(x)
-            x = down(x)
-        x = self.mid1(x, feats[k])
-        x = self.mid2(x, feats[k + 1])
+            if isinstance(down, nn.Conv1d):
+                x = F.conv1d(x, down.weight, down.bias, down.stride, down.padding,
+                             down.dilation, down.groups)
+        x = self.mid1.forward(x, feats[k])
+        x = self.mid2.forward(x, feats[k + 1])
         k += 2
         for r1, r2, up in self.ups:
             x = torch.cat((x, skips.pop()), dim=1)
-            x = r1(x, feats[k])
-            x = r2(x, feats[k + 1])
+            x = r1.forward(x, feats[k])
+            x = r2.forward(x, feats[k + 1])
             k += 2
-            x = up(x)
-        return self.final_conv(self.final_block(x))
+            x = F.conv_transpose1d(x, up.weight, up.bias, up.stride, up.padding,
+                                   up.output_padding, up.groups, up.dilation)
+        fc = self.final_conv
+        return F.conv1d(self.final_block.forward(x), fc.weight, fc.bias)
 
 
 def count_parameters(module: nn.Module) -> int:

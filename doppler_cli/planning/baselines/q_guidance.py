@@ -103,14 +103,16 @@ class QGuidanceMethod(OptionMethod):
                     settings: Mapping[str, Any], generator: Noise) -> torch.Tensor:
         """(n, obs_dim) states with their formulas -> (n, M, H, D) Q-guided options (data
         units)."""
-        from doppler_cli.models.sampling import sample
+        from doppler_cli.models.sampling import frozen, sample
 
         model = models["diffusion"].model
-        guide = q_guide(models["critic"].critic, model, start, formulas)
-        return sample(model, start, int(settings["m"]), guide=guide,
-                      zeta=float(settings.get("q_scale", self.scale)),
-                      off_last=int(settings.get("q_off_last", self.off_last)),
-                      generator=generator)
+        critic = models["critic"].critic
+        guide = q_guide(critic, model, start, formulas)
+        with frozen(critic):  # the guide's gradient is taken w.r.t. the sample only
+            return sample(model, start, int(settings["m"]), guide=guide,
+                          zeta=float(settings.get("q_scale", self.scale)),
+                          off_last=int(settings.get("q_off_last", self.off_last)),
+                          generator=generator)
 
     def decide(self, models: Models, states: np.ndarray, formulas: Sequence[Formula],
                settings: Mapping[str, Any], generator: Noise) -> Decision:
