@@ -1,0 +1,117 @@
+"""The README's results tables, generated from the committed results (``docs/results/``).
+
+Each table of README.md sits between two markers naming its results folder::
+
+    <!-- results:table1-medium -->
+    ... generated, never edited by hand ...
+    <!-- /results -->
+
+and is rendered from ``docs/results/<name>/summary.json`` (its ``statistics`` rows, written by
+``doppler report``): per row the method's label, condition and split, rollout and planning
+satisfaction as mean with the 95% task-bootstrap interval, the paper's figure and the verdict
+(above / level / below: DESIGN §7), only where the row runs the paper's method.
+
+    python -m doppler_cli.evaluation.readme_tables            # exit 1 when README.md drifts
+    python -m doppler_cli.evaluation.readme_tables --write    # rewrite the marked blocks
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = ["BLOCK", "render_table", "update_readme"]
+
+BLOCK = re.compile(r"(<!-- results:(?P<name>[A-Za-z0-9_./-]+) -->\n)(?P<body>.*?)"
+                   r"(<!-- /results -->)", re.S)
+_CONDITION_ORDER = {"nominal": 0, "perturbed": 1}
+
+
+def _cell(q: Mapping[str, Any] | None, digits: int) -> str:
+    if not q or q.get("mean") is None:
+        return "–"
+    return f"{q['mean']:.{digits}f} [{q['ci_low']:.{digits}f}, {q['ci_high']:.{digits}f}]"
+
+
+def _paper(q: Mapping[str, Any] | None, digits: int) -> str:
+    if not q or q.get("paper") is None:
+        return ""
+    return f"{q['paper']:.{digits}f} ({q.get('verdict') or '–'})"
+
+
+def render_table(summary: Mapping[str, Any]) -> str:
+    """The markdown table of one results folder's ``summary.json``."""
+    rows = summary.get("statistics") or []
+    score = any(r.get("roll_score") for r in rows)
+    head = ["method", "condition", "split", "tasks × starts × seeds", "rollout sat. % [95% CI]",
+            "paper (verdict)", "planning sat. % [95% CI]", "paper (verdict)"]
+    if score:
+        head += ["score [95% CI]", "paper (verdict)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    order = sorted(rows, key=lambda r: (r["env"], not r.get("paper_method"), r["label"],
+                                        _CONDITION_ORDER.get(r["condition"], 9),
+                                        r["condition"], r["split"]))
+    for r in order:
+        roll = r.get("roll_sat") or {}
+        episodes = roll.get("episodes") or 0
+        seeds = roll.get("seeds") or 0
+        tasks = r.get("tasks") or 0
+        starts = round(episodes / (tasks * seeds)) if tasks and seeds else 0
+        cells = [f"`{r['label']}`", r["condition"], r["split"], f"{tasks} × {starts} × {seeds}",
+                 _cell(r.get("roll_sat"), 1), _paper(r.get("roll_sat"), 1),
+                 _cell(r.get("plan_sat"), 1), _paper(r.get("plan_sat"), 1)]
+        if score:
+            cells += [_cell(r.get("roll_score"), 3), _paper(r.get("roll_score"), 3)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def update_readme(text: str, results: Path) -> str:
+    """``text`` with every marked block rendered from ``results/<name>/summary.json``
+    (FileNotFoundError naming the folder when a block's results are missing)."""
+
+    def repl(m: re.Match[str]) -> str:
+        path = results / m["name"] / "summary.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no results for the README block "
+                                    f"'results:{m['name']}'")
+        body = render_table(json.loads(path.read_text()))
+        return m.group(1) + body + m.group(4)
+
+    return BLOCK.sub(repl, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--readme", type=Path, default=Path("README.md"), help="the README to check")
+    p.add_argument("--results", type=Path, default=Path("docs/results"),
+                   help="the committed results folders")
+    p.add_argument("--write", action="store_true", help="rewrite the marked blocks in place")
+    args = p.parse_args(argv)
+    try:
+        old = args.readme.read_text()
+        new = update_readme(old, args.results)
+    except (OSError, json.JSONDecodeError) as exc:
+        print(f"readme_tables: error: {exc}", file=sys.stderr)
+        return 2
+    if args.write:
+        if new != old:
+            tmp = args.readme.with_name(f".{args.readme.name}.tmp")
+            tmp.write_text(new)
+            tmp.replace(args.readme)
+        return 0
+    if new != old:
+        print(f"readme_tables: {args.readme} drifted from {args.results} (run with --write)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""The README's results tables are generated from docs/results/ and never drift from it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from doppler_cli.evaluation.readme_tables import BLOCK, render_table, update_readme
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _q(mean, low, high, paper=None, verdict=None, episodes=60, seeds=3):
+    return {"mean": mean, "ci_low": low, "ci_high": high, "paper": paper, "verdict": verdict,
+            "episodes": episodes, "seeds": seeds, "std": 1.0, "paired": None}
+
+
+SUMMARY = {"statistics": [
+    {"env": "maze2d-medium", "method": "doppler-iid", "label": "doppler-iid",
+     "condition": "nominal", "split": "test", "tasks": 2, "paper_method": True,
+     "roll_sat": _q(50.0, 40.0, 60.0, 88.0, "below"), "plan_sat": _q(55.0, 45.0, 65.0),
+     "roll_score": None},
+    {"env": "maze2d-medium", "method": "doppler", "label": "doppler", "condition": "nominal",
+     "split": "test", "tasks": 2, "paper_method": True,
+     "roll_sat": _q(91.25, 88.0, 94.5, 89.6, "level"), "plan_sat": _q(95.0, 92.0, 97.0, 95.7,
+                                                                       "level"),
+     "roll_score": None},
+]}
+
+
+def test_table_shows_interval_paper_and_verdict() -> None:
+    text = render_table(SUMMARY)
+    lines = text.splitlines()
+    assert len(lines) == 4
+    assert "91.2 [88.0, 94.5]" in lines[2] and "89.6 (level)" in lines[2]
+    assert "2 × 10 × 3" in lines[2]  # 60 episodes over 2 tasks and 3 seeds: 10 starts
+    assert "88.0 (below)" in lines[3]
+
+
+def test_update_fills_marked_blocks_only(tmp_path: Path) -> None:
+    (tmp_path / "t1").mkdir()
+    (tmp_path / "t1" / "summary.json").write_text(json.dumps(SUMMARY))
+    text = "intro\n<!-- results:t1 -->\nstale\n<!-- /results -->\noutro\n"
+    new = update_readme(text, tmp_path)
+    assert new.startswith("intro\n<!-- results:t1 -->\n| method")
+    assert new.endswith("<!-- /results -->\noutro\n") and "stale" not in new
+    assert update_readme(new, tmp_path) == new
+    with pytest.raises(FileNotFoundError, match="results:t9"):
+        update_readme("<!-- results:t9 -->\n<!-- /results -->", tmp_path)
+
+
+def test_readme_matches_the_committed_results() -> None:
+    readme = (ROOT / "README.md").read_text()
+    if not BLOCK.search(readme):
+        pytest.skip("README.md has no generated results block yet")
+    assert update_readme(readme, ROOT / "docs" / "results") == readme, \
+        "README.md drifted: python -m doppler_cli.evaluation.readme_tables --write"
