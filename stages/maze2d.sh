@@ -10,7 +10,7 @@ set -euo pipefail
 PIPELINE_NAME=maze2d.sh
 PIPELINE_DESCRIPTION="The Maze2d pipeline of DOPPLER (Table I): collect -> label -> closure of the
 train tasks -> per seed: models -> plan (train + test tasks, per method) -> rollout (nominal,
---perturb) -> report."
+--perturb) -> report. --splits val plans the validation tasks from validation starts instead."
 PIPELINE_ENVS="maze2d-medium maze2d-large"
 PIPELINE_DEFAULT_ENV=maze2d-medium
 PIPELINE_METHODS_ALL="doppler doppler-iid q-guidance diffuser ltldog-s ltldog-r"
@@ -40,9 +40,11 @@ declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 
 TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
-domain_tasks() {  # ENV DIR: the paper's 160 train / 40 test Until formulas
+domain_tasks() {  # ENV DIR: the paper's 160 train / 40 test Until formulas; 40 validation
   TRAIN_TASKS="$TASKS_DIR/maze2d-until-train.txt"
-  EVAL_TASKS=("$TRAIN_TASKS" "$TASKS_DIR/maze2d-until-test.txt")
+  SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/maze2d-until-test.txt"
+               [val]="$TASKS_DIR/maze2d-until-val.txt")
+  EVAL_TASKS=("$TRAIN_TASKS" "${SPLIT_TASKS[test]}")
 }
 
 source "$(dirname "${BASH_SOURCE[0]}")/lib/pipeline.sh"

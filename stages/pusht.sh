@@ -10,7 +10,7 @@ set -euo pipefail
 PIPELINE_NAME=pusht.sh
 PIPELINE_DESCRIPTION="The PushT pipeline of DOPPLER (Table II): collect -> label -> closure of the
 train tasks -> per seed: models -> plan (train + test tasks, per method) -> rollout (nominal,
---perturb) -> report."
+--perturb) -> report. --splits val plans the validation tasks from validation starts instead."
 PIPELINE_ENVS="pusht"
 PIPELINE_DEFAULT_ENV=pusht
 PIPELINE_METHODS_ALL="doppler doppler-iid diffusion-policy ltldog-s ltldog-r"
@@ -60,9 +60,11 @@ declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 PUSHT_EXTRA_TASKS=${PUSHT_EXTRA_TASKS:-}
 
 TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
-domain_tasks() {  # ENV DIR: all 36 Until formulas over p0..p3, 30 train / 6 test
+domain_tasks() {  # ENV DIR: all 36 Until formulas over p0..p3, 30 train / 6 test; 6 validation
   TRAIN_TASKS="$TASKS_DIR/pusht-until-train.txt"
-  EVAL_TASKS=("$TRAIN_TASKS" "$TASKS_DIR/pusht-until-test.txt")
+  SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/pusht-until-test.txt"
+               [val]="$TASKS_DIR/pusht-until-val.txt")
+  EVAL_TASKS=("$TRAIN_TASKS" "${SPLIT_TASKS[test]}")
   local f
   for f in $PUSHT_EXTRA_TASKS; do EVAL_TASKS+=("$f"); done
 }

@@ -15,11 +15,16 @@ PIPELINE_NAME=quadruped.sh
 PIPELINE_DESCRIPTION="The quadruped pipeline of DOPPLER (Table III), per room (lab, office): collect ->
 label -> closure of the room's tasks -> per seed: models -> plan the paper's task of the room
 (per method) -> rollout (nominal, --perturb, --control-noise) -> one report over the rooms.
+--splits \"paper test\" adds the room's held-out test formulas (val: its validation formulas).
 With --env both (the default) each room's run goes to DIR/quadruped-lab/, DIR/quadruped-office/."
 PIPELINE_ENVS="both quadruped-lab quadruped-office"
 PIPELINE_DEFAULT_ENV=both
 PIPELINE_METHODS_ALL="doppler doppler-iid ltldog-s"
 PIPELINE_CONTROL_NOISE=1
+# paper: the paper's formula of the room (one of its 36 training formulas); val / test: the
+# room's held-out formulas (none of the training formulas), validation and test.
+PIPELINE_SPLITS="paper val test"
+PIPELINE_DEFAULT_SPLITS="paper"
 
 # Preset values, keyed by PRESET or ENV/PRESET (the latter wins); flags override them.
 declare -gA COLLECT_STEPS=([tiny]=3000 [small]=200000 [paper]=200000)
@@ -69,17 +74,26 @@ TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
 domain_envs() {  # --env both -> both rooms
   if [[ $1 == both ]]; then echo "quadruped-lab quadruped-office"; else echo "$1"; fi
 }
-domain_tasks() {  # ENV DIR: closure of the room's file; the paper's task, taken from it
+# ENV DIR: closure of the room's file; the paper's task, taken from it, into DIR/tasks/ (split
+# paper; its records say 'all'); the held-out formulas of the room (val, test). With DIR empty
+# or --dry-run it writes nothing.
+domain_tasks() {
   local env=$1 dir=$2
   TRAIN_TASKS="$TASKS_DIR/$env.txt"
   grep -qxF -- "${PAPER_TASK[$env]}" "$TRAIN_TASKS" ||
     pl_fail "the paper's task '${PAPER_TASK[$env]}' is not in $TRAIN_TASKS"
-  mkdir -p "$dir/tasks"
-  local task="$dir/tasks/$env-paper.txt"
-  local text
-  text=$(printf '# the paper'"'"'s %s task (from %s)\n%s\n' "${env#quadruped-}" \
-    "data/tasks/$env.txt" "${PAPER_TASK[$env]}")
-  [[ -f "$task" && "$(cat "$task")" == "$text" ]] || printf '%s\n' "$text" > "$task"
+  local task=""
+  if [[ -n "$dir" ]]; then
+    task="$dir/tasks/$env-paper.txt"
+    local text
+    text=$(printf '# the paper'"'"'s %s task (from %s)\n%s\n' "${env#quadruped-}" \
+      "data/tasks/$env.txt" "${PAPER_TASK[$env]}")
+    if [[ -z "${dry:-}" ]] && ! [[ -f "$task" && "$(cat "$task")" == "$text" ]]; then
+      mkdir -p "$dir/tasks"
+      printf '%s\n' "$text" > "$task"
+    fi
+  fi
+  SPLIT_TASKS=([paper]="$task" [val]="$TASKS_DIR/$env-val.txt" [test]="$TASKS_DIR/$env-test.txt")
   EVAL_TASKS=("$task")
 }
 

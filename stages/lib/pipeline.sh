@@ -13,6 +13,9 @@
 #                                            for the domain; those the installed doppler does
 #                                            not register yet are skipped with a warning)
 #   PIPELINE_CONTROL_NOISE=1                 (optional) accept --control-noise X
+#   PIPELINE_SPLITS="train test val"         (optional) accepted --splits values (this default)
+#   PIPELINE_DEFAULT_SPLITS="train test"     (optional) the splits planned without --splits,
+#                                            together into one stream (this default)
 #   Preset tables, associative arrays (declare -gA: the cluster jobs source the wrapper inside
 #   a function) keyed by PRESET or by ENV/PRESET (the latter wins):
 #     COLLECT_STEPS STARTS METHODS           defaults of --collect-steps, --starts, --methods
@@ -31,8 +34,12 @@
 #                            PLAN_FLAGS: e.g. --option-select, which plan refuses for methods
 #                            that do not choose among options
 #   domain_envs ENV          print the env ids that --env ENV stands for (default: ENV)
-#   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file) and EVAL_TASKS (array:
-#                            the task files planned and rolled out); may write files in DIR
+#   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file), EVAL_TASKS (array: the
+#                            task files of the default splits, planned together) and
+#                            SPLIT_TASKS[SPLIT] (declare -gA: the task file of each split the
+#                            domain knows); may write files in DIR. With DIR empty it only
+#                            names them (the check of --splits before anything is written):
+#                            a file it would write may then be named ''.
 #
 # Each method needs model roles, which the installed doppler lists (`doppler methods`: each
 # role's file in RUN/, the command that trains it, the models that training reads). The
@@ -49,6 +56,14 @@
 # stage's stdout: its JSON summary lines). Several envs (quadruped --env both): the same per env
 # in DIR/ENV/, one report over all of them in DIR/report/, one DIR/timings.tsv.
 #
+# Splits (--splits): the domain's default splits (maze2d, pusht: train + test; the quadruped:
+# the paper's formula of the room) are planned together into plans-M.jsonl as above. Any other
+# split, or a default split asked for without the rest of them, has streams of its own:
+# plans-M-SPLIT.jsonl, rollout-M-SPLIT.zarr, rollout-M-SPLIT-perturb.zarr, ... on the same
+# models. Validation starts (split val) come from plan --starts-seed PL_VAL_STARTS_SEED, every
+# other split's from plan's default, PL_TEST_STARTS_SEED, so no test start is ever used to
+# choose a setting.
+#
 # Reruns skip every stage whose output exists (training and rollouts resume from their saved
 # state with --resume); --force reruns all of them. A failing stage stops the run (exit 1);
 # bad flags exit 2.
@@ -56,6 +71,12 @@
 set -euo pipefail
 
 PIPELINE_ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
+
+# The seeds of the start states (plan --starts-seed): the test starts are plan's default (not
+# passed, so the commands of the default splits are those of earlier runs); validation starts
+# are another, fixed seed.
+PL_TEST_STARTS_SEED=0
+PL_VAL_STARTS_SEED=1
 
 pl_usage_error() { echo "${PIPELINE_NAME}: $* (try --help)" >&2; exit 2; }
 pl_fail() { echo "${PIPELINE_NAME}: error: $*" >&2; exit 1; }
@@ -78,6 +99,10 @@ Flags (each overrides the preset's value):
                               per seed; the report gives mean ± std over seeds (default 0)
   --starts N                  seeded start states per task
   --tasks N                   only the first N tasks of each task file (a quick subset)
+  --splits "S ..."            task splits planned and rolled out: ${PIPELINE_SPLITS:-train test val}
+                              (default '${PIPELINE_DEFAULT_SPLITS:-train test}'); val plans the
+                              validation tasks from other starts (--starts-seed
+                              ${PL_VAL_STARTS_SEED}) into plans-M-val.jsonl, rollout-M-val*.zarr
   --methods "M ..."           planning methods, or 'all' (${PIPELINE_METHODS_ALL}); each
                               method's models are trained only when it is asked for
   --collect-steps N           steps of non-expert data to collect
@@ -89,6 +114,12 @@ Flags (each overrides the preset's value):
                               2-core machine one thread trained 7x faster than two)
   --no-perturb                skip the kidnapped-robot rollouts (rollout --perturb)${noise}
   --force                     rerun every stage, overwriting the outputs of an earlier run
+  --data-only                 stop after the dataset and the closure (before any model)
+  --no-report                 skip the report (e.g. when the caller reports elsewhere)
+  --results-list FILE         write the run's rollout results, one path a line, to FILE (the
+                              inputs its report reads; also with --dry-run)
+  --dry-run                   print the stage commands (shell-quoted, one a line, on stdout)
+                              instead of running them; nothing is written but --results-list
   -h, --help                  this help
 
 Preset defaults (tiny / small / paper):
@@ -158,17 +189,21 @@ pl_preset_table() {
 pl_parse_flags() {
   preset=small env="$PIPELINE_DEFAULT_ENV" seeds="0" out="" starts="" tasks="" methods=""
   collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
-  force="" control_noise=""
+  force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}" dry="" report=1
+  results_list="" data_only=0
   while [[ $# -gt 0 ]]; do
     case "$1" in
       -h|--help) pipeline_usage; exit 0 ;;
       --no-perturb) perturb=0; shift; continue ;;
       --force) force=--force; shift; continue ;;
+      --dry-run) dry=1; shift; continue ;;
+      --no-report) report=0; shift; continue ;;
+      --data-only) data_only=1; shift; continue ;;
     esac
     local flag=$1
     case "$flag" in
       --preset|--out|--env|--seeds|--starts|--tasks|--methods|--collect-steps|\
-      --diffusion-steps|--critic-steps|--video|--jobs|--threads) ;;
+      --diffusion-steps|--critic-steps|--video|--jobs|--threads|--splits|--results-list) ;;
       --control-noise) [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] ||
         pl_usage_error "--control-noise is not a flag of ${PIPELINE_NAME}" ;;
       *) pl_usage_error "unknown argument '$flag'" ;;
@@ -190,6 +225,8 @@ pl_parse_flags() {
       --jobs) jobs=$value ;;
       --threads) threads=$value ;;
       --control-noise) control_noise=$value ;;
+      --splits) splits=$value ;;
+      --results-list) results_list=$value ;;
     esac
   done
   case "$preset" in tiny|small|paper) ;; *)
@@ -212,6 +249,14 @@ pl_parse_flags() {
   local s
   for s in $seeds; do
     [[ $s =~ ^-?[0-9]+$ ]] || pl_usage_error "--seeds must be integers, got '$s'"
+  done
+  [[ -n "${splits// /}" ]] || pl_usage_error "--splits must name at least one split"
+  local sp seen=" "
+  for sp in $splits; do
+    [[ " ${PIPELINE_SPLITS:-train test val} " == *" $sp "* ]] ||
+      pl_usage_error "--splits must be among: ${PIPELINE_SPLITS:-train test val} (got '$sp')"
+    [[ "$seen" != *" $sp "* ]] || pl_usage_error "--splits names '$sp' twice"
+    seen+="$sp "
   done
   [[ -z "$control_noise" || $control_noise =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] ||
     pl_usage_error "--control-noise must be a number >= 0, got '$control_noise'"
@@ -303,9 +348,11 @@ pl_train_command() {
 # pl_slug NAME: a file name for a stage ("train-critic seed 0" -> train-critic-seed-0).
 pl_slug() { local s=${1//[^A-Za-z0-9._-]/-}; echo "${s//--/-}"; }
 
-# stage NAME CMD...: run CMD (stdout to DIR/logs/NAME.out), time it into timings.tsv.
+# stage NAME CMD...: run CMD (stdout to DIR/logs/NAME.out), time it into timings.tsv; with
+# --dry-run, print CMD (shell-quoted, one line on stdout) instead.
 stage() {
   local name=$1; shift
+  if [[ -n "$dry" ]]; then printf '%q' "$1"; shift; printf ' %q' "$@"; echo; return 0; fi
   local t0=$SECONDS rc=0 log
   log="$logs/$(pl_slug "$name").out"
   echo "== $name" >&2
@@ -331,6 +378,7 @@ done_already() {
 # bg NAME CMD...: a stage in the background, at most --jobs at a time.
 running=0
 bg() {
+  if [[ -n "$dry" ]]; then stage "$@"; return 0; fi
   if (( running >= jobs )); then wait -n; running=$((running - 1)); fi
   stage "$@" &
   running=$((running + 1))
@@ -359,17 +407,66 @@ pl_train_role() {
     --threads "$threads" --seed "$seed" "${PL_FLAGS[@]}" "${resume[@]}" $force
 }
 
+# pl_domain_tasks ENV DIR: domain_tasks ENV DIR, with SPLIT_TASKS reset first.
+pl_domain_tasks() {
+  TRAIN_TASKS="" EVAL_TASKS=()
+  declare -gA SPLIT_TASKS=()
+  domain_tasks "$1" "$2"
+}
+
+# pl_streams: the plan streams of the env's --splits: STREAM_TAGS (the file-name suffix: '' for
+# the default splits planned together, else -SPLIT), STREAM_STARTS_SEEDS ('' for plan's
+# default) and STREAM_FILES (the task files, one a line).
+pl_streams() {
+  local defaults=${PIPELINE_DEFAULT_SPLITS:-train test} together=1 sp
+  STREAM_TAGS=() STREAM_STARTS_SEEDS=() STREAM_FILES=()
+  for sp in $defaults; do [[ " $splits " == *" $sp "* ]] || together=0; done
+  if (( together )); then
+    STREAM_TAGS+=("") STREAM_STARTS_SEEDS+=("")
+    STREAM_FILES+=("$(printf '%s\n' "${EVAL_TASKS[@]}")")
+  fi
+  for sp in $splits; do
+    (( together )) && [[ " $defaults " == *" $sp "* ]] && continue
+    [[ -v "SPLIT_TASKS[$sp]" ]] ||
+      pl_usage_error "--splits: ${PIPELINE_NAME} has no task file of split '$sp' for $cur_env"
+    STREAM_TAGS+=("-$sp") STREAM_FILES+=("${SPLIT_TASKS[$sp]}")
+    if [[ $sp == val ]]; then STREAM_STARTS_SEEDS+=("$PL_VAL_STARTS_SEED")
+    else STREAM_STARTS_SEEDS+=(""); fi
+  done
+}
+
+# pl_check_splits ENVS: every shipped task file the requested splits plan exists (exit 2, one
+# line naming it, before anything is written).
+pl_check_splits() {
+  local e i f
+  for e in $1; do
+    cur_env=$e
+    pl_domain_tasks "$e" ""
+    pl_streams
+    for i in "${!STREAM_TAGS[@]}"; do
+      while IFS= read -r f; do
+        [[ -z "$f" || -f "$f" ]] || pl_usage_error "--splits ${splits// /,}: no task file $f"
+      done <<< "${STREAM_FILES[$i]}"
+    done
+  done
+}
+
 # pl_env_pipeline ENV DIR: data, closure, models, plans and rollouts of one env.
 pl_env_pipeline() {
   cur_env=$1
   local dir=$2
-  mkdir -p "$dir"
-  TRAIN_TASKS="" EVAL_TASKS=()
-  domain_tasks "$cur_env" "$dir"
+  [[ -n "$dry" ]] || mkdir -p "$dir"
+  pl_domain_tasks "$cur_env" "$dir"
   [[ -n "$TRAIN_TASKS" && ${#EVAL_TASKS[@]} -gt 0 ]] ||
     pl_fail "domain_tasks gave no task files for $cur_env"
-  local f
-  for f in "$TRAIN_TASKS" "${EVAL_TASKS[@]}"; do [[ -f "$f" ]] || pl_fail "no task file $f"; done
+  pl_streams
+  local f g i
+  for f in "$TRAIN_TASKS" "${EVAL_TASKS[@]}" "${STREAM_FILES[@]}"; do
+    while IFS= read -r g; do
+      # with --dry-run a file the domain writes into DIR (the quadruped's paper task) is not there
+      [[ -f "$g" || ( -n "$dry" && "$g" == "$dir"/* ) ]] || pl_fail "no task file $g"
+    done <<< "$f"
+  done
 
   local n_collect n_starts
   n_collect=${collect_steps:-$(pl_value COLLECT_STEPS)}
@@ -384,9 +481,9 @@ pl_env_pipeline() {
   closure="$dir/closure.json"
   done_already "$closure" || stage "${prefix}closure" "$DOPPLER" closure "$TRAIN_TASKS" \
     --env "$cur_env" -o "$closure" $force
+  (( ! data_only )) || return 0
 
-  local ltl=() subset=() plan_extra=() rollout_extra perturb_extra resume=()
-  for f in "${EVAL_TASKS[@]}"; do ltl+=(--ltl-file "$f"); done
+  local ltl=() subset=() plan_extra=() rollout_extra perturb_extra resume=() starts_flag=()
   [[ -n "$tasks" ]] && subset=(--tasks "$tasks")
   [[ -n "$force" ]] || resume=(--resume)
   read -ra rollout_extra <<< "$(pl_value ROLLOUT_FLAGS)"
@@ -394,36 +491,45 @@ pl_env_pipeline() {
   local seed run role method plans r t0
   for seed in $seeds; do
     run="$dir/seed-$seed"
-    mkdir -p "$run"
+    [[ -n "$dry" ]] || mkdir -p "$run"
     for role in $NEEDED; do pl_train_role "$role" "$run" "$seed"; done
     t0=$SECONDS  # plans run in the foreground while earlier rollouts run beside them
     local before=$stages_run
     for method in $methods; do
-      plans="$run/plans-$method.jsonl"
       read -ra plan_extra <<< "$(pl_plan_flags "$method")"
-      done_already "$plans" || stage "${prefix}plan $method seed $seed" "$DOPPLER" plan \
-        "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "$method" \
-        --starts "$n_starts" --seed "$seed" --threads 1 "${plan_extra[@]}" -o "$plans" $force
-      local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
-        "${rollout_extra[@]}" "${resume[@]}" $force)
-      r="$run/rollout-$method.zarr"
-      done_already "$r" || bg "${prefix}rollout $method seed $seed" "${rollout[@]}" -o "$r"
-      results+=("$r")
-      if (( perturb )); then
-        r="$run/rollout-$method-perturb.zarr"
-        done_already "$r" || bg "${prefix}rollout $method perturb seed $seed" "${rollout[@]}" \
-          --perturb "${perturb_extra[@]}" -o "$r"
+      for i in "${!STREAM_TAGS[@]}"; do
+        local tag=${STREAM_TAGS[$i]} what="$method${STREAM_TAGS[$i]//-/ }"
+        ltl=()
+        while IFS= read -r f; do ltl+=(--ltl-file "$f"); done <<< "${STREAM_FILES[$i]}"
+        starts_flag=()
+        [[ -z "${STREAM_STARTS_SEEDS[$i]}" ]] ||
+          starts_flag=(--starts-seed "${STREAM_STARTS_SEEDS[$i]}")
+        plans="$run/plans-$method$tag.jsonl"
+        done_already "$plans" || stage "${prefix}plan $what seed $seed" "$DOPPLER" plan \
+          "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "$method" \
+          --starts "$n_starts" "${starts_flag[@]}" --seed "$seed" --threads 1 "${plan_extra[@]}" \
+          -o "$plans" $force
+        local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
+          "${rollout_extra[@]}" "${resume[@]}" $force)
+        r="$run/rollout-$method$tag.zarr"
+        done_already "$r" || bg "${prefix}rollout $what seed $seed" "${rollout[@]}" -o "$r"
         results+=("$r")
-      fi
-      if [[ -n "$control_noise" ]]; then
-        r="$run/rollout-$method-noise.zarr"
-        done_already "$r" || bg "${prefix}rollout $method noise seed $seed" "${rollout[@]}" \
-          --control-noise "$control_noise" -o "$r"
-        results+=("$r")
-      fi
+        if (( perturb )); then
+          r="$run/rollout-$method$tag-perturb.zarr"
+          done_already "$r" || bg "${prefix}rollout $what perturb seed $seed" "${rollout[@]}" \
+            --perturb "${perturb_extra[@]}" -o "$r"
+          results+=("$r")
+        fi
+        if [[ -n "$control_noise" ]]; then
+          r="$run/rollout-$method$tag-noise.zarr"
+          done_already "$r" || bg "${prefix}rollout $what noise seed $seed" "${rollout[@]}" \
+            --control-noise "$control_noise" -o "$r"
+          results+=("$r")
+        fi
+      done
     done
     wait_all
-    if (( stages_run > before )); then
+    if [[ -z "$dry" ]] && (( stages_run > before )); then
       printf '%s\t%s\n' "${prefix}plans + rollouts seed $seed" "$((SECONDS - t0))" >> "$timings"
     fi
   done
@@ -444,18 +550,23 @@ pipeline_main() {
   pl_query_registry
   pl_resolve_methods "$methods"
   pl_needed_roles
+  pl_check_splits "$envs"
   out=${out:-runs/$env-$preset}
-  mkdir -p "$out"
-  out=$(cd "$out" && pwd)
-  logs="$out/logs"
-  mkdir -p "$logs"
-  timings="$out/timings.tsv"
-  [[ -f "$timings" && -z "$force" ]] || printf 'stage\tseconds\n' > "$timings"
+  if [[ -n "$dry" ]]; then
+    out=$(realpath -m -- "$out") logs=/dev/null timings=/dev/null
+  else
+    mkdir -p "$out"
+    out=$(cd "$out" && pwd)
+    logs="$out/logs"
+    mkdir -p "$logs"
+    timings="$out/timings.tsv"
+    [[ -f "$timings" && -z "$force" ]] || printf 'stage\tseconds\n' > "$timings"
+  fi
   trap pl_cleanup EXIT
   trap 'pl_cleanup; trap - EXIT; exit 130' INT
   trap 'pl_cleanup; trap - EXIT; exit 143' TERM
   echo "== ${PIPELINE_NAME} --preset $preset --env $env: methods $methods; models per seed:" \
-    "$NEEDED; out $out" >&2
+    "$NEEDED; splits $splits; out $out${dry:+ (dry run)}" >&2
 
   results=()
   stages_run=0
@@ -465,6 +576,13 @@ pipeline_main() {
     if (( n > 1 )); then prefix="$e: "; pl_env_pipeline "$e" "$out/$e"
     else prefix=""; pl_env_pipeline "$e" "$out"; fi
   done
+  if (( data_only )); then echo "== done: the data and the closure (--data-only)" >&2; return 0; fi
+  [[ -z "$results_list" ]] || printf '%s\n' "${results[@]}" > "$results_list"
+  if (( ! report )); then echo "== done: ${#results[@]} rollout results (--no-report)" >&2; return 0; fi
+  if [[ -n "$dry" ]]; then
+    stage report "$DOPPLER" report "${results[@]}" -o "$out/report" --paper --force
+    return 0
+  fi
 
   # The report is redone when a stage ran or its inputs changed (--methods, --seeds ...).
   local inputs="$out/report.inputs"
