@@ -10,7 +10,7 @@ GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
 export GL_PROBE := from doppler_cli.envs.rendering import import_mujoco, make_renderer; \
   mj = import_mujoco(); make_renderer(mj.MjModel.from_xml_string('<mujoco/>'), 8, 8).close()
 
-.PHONY: venv demo smoke test test-stages lint bench clean system-deps check-gl
+.PHONY: venv demo smoke test test-stages lint bench clean system-deps check-gl tables
 
 venv: $(STAMP)
 
@@ -51,6 +51,14 @@ test-stages: $(STAMP)
 test: $(STAMP) check-gl
 	$(BIN)/ruff check doppler_cli tests bench
 	$(BIN)/python -m pytest
+
+# One of the paper's tables under its protocol (all tasks x 10 starts x seeds 0 1 2, nominal and
+# perturbed) into docs/results/ (hours at the small preset; a rerun resumes):
+# make tables TABLE=1 TABLES_ARGS="--env maze2d-medium"; TABLES_ARGS="--split val" for validation.
+TABLE ?= 1
+TABLES_ARGS ?=
+tables: $(STAMP)
+	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/tables.sh --table $(TABLE) --preset small $(TABLES_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python bench/ltl.py
