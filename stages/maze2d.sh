@@ -42,8 +42,8 @@ declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
 domain_tasks() {  # ENV DIR: the paper's 160 train / 40 test Until formulas; 40 validation
   TRAIN_TASKS="$TASKS_DIR/maze2d-until-train.txt"
-  SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/maze2d-until-test.txt"
-               [val]="$TASKS_DIR/maze2d-until-val.txt")
+  declare -gA SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/maze2d-until-test.txt"
+                         [val]="$TASKS_DIR/maze2d-until-val.txt")
   EVAL_TASKS=("$TRAIN_TASKS" "${SPLIT_TASKS[test]}")
 }
 

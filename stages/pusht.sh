@@ -62,8 +62,8 @@ PUSHT_EXTRA_TASKS=${PUSHT_EXTRA_TASKS:-}
 TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
 domain_tasks() {  # ENV DIR: all 36 Until formulas over p0..p3, 30 train / 6 test; 6 validation
   TRAIN_TASKS="$TASKS_DIR/pusht-until-train.txt"
-  SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/pusht-until-test.txt"
-               [val]="$TASKS_DIR/pusht-until-val.txt")
+  declare -gA SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/pusht-until-test.txt"
+                         [val]="$TASKS_DIR/pusht-until-val.txt")
   EVAL_TASKS=("$TRAIN_TASKS" "${SPLIT_TASKS[test]}")
   local f
   for f in $PUSHT_EXTRA_TASKS; do EVAL_TASKS+=("$f"); done

@@ -88,12 +88,13 @@ domain_tasks() {
     local text
     text=$(printf '# the paper'"'"'s %s task (from %s)\n%s\n' "${env#quadruped-}" \
       "data/tasks/$env.txt" "${PAPER_TASK[$env]}")
-    if [[ -z "${dry:-}" ]] && ! [[ -f "$task" && "$(cat "$task")" == "$text" ]]; then
+    if [[ -z "${pl_dry:-}" ]] && ! [[ -f "$task" && "$(cat "$task")" == "$text" ]]; then
       mkdir -p "$dir/tasks"
       printf '%s\n' "$text" > "$task"
     fi
   fi
-  SPLIT_TASKS=([paper]="$task" [val]="$TASKS_DIR/$env-val.txt" [test]="$TASKS_DIR/$env-test.txt")
+  declare -gA SPLIT_TASKS=([paper]="$task" [val]="$TASKS_DIR/$env-val.txt"
+                          [test]="$TASKS_DIR/$env-test.txt")
   EVAL_TASKS=("$task")
 }
 

@@ -173,8 +173,11 @@ run_table() {
   local args=(--preset "$preset" --env "$env" --methods "$methods" --starts "$starts"
               --splits "$splits" --video "$video" --out "$run" "${extra[@]}")
   [[ -n "$tasks" ]] && args+=(--tasks "$tasks")
-  if [[ $split == val ]]; then dest="$results/val/$name"; report_dir="$out/reports/val-$name-$preset"
-  else dest="$results/$name"; report_dir="$out/reports/$name-$preset"; fi
+  if [[ $split == val ]]; then
+    dest="$results/val/$name" report_dir="$out/reports/val-$name-$preset"
+  else
+    dest="$results/$name" report_dir="$out/reports/$name-$preset"
+  fi
   list=$(mktemp "${TMPDIR:-/tmp}/tables-results.XXXXXX")
   echo "=== tables.sh: Table $table ($name, split $split): $methods; seeds $seeds; $starts" \
     "starts; models and rollouts in $run; results $dest${dry:+ (dry run)}" >&2

@@ -189,16 +189,16 @@ pl_preset_table() {
 pl_parse_flags() {
   preset=small env="$PIPELINE_DEFAULT_ENV" seeds="0" out="" starts="" tasks="" methods=""
   collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
-  force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}" dry="" report=1
-  results_list="" data_only=0
+  force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}"
+  pl_dry="" pl_report=1 pl_results_list="" pl_data_only=0
   while [[ $# -gt 0 ]]; do
     case "$1" in
       -h|--help) pipeline_usage; exit 0 ;;
       --no-perturb) perturb=0; shift; continue ;;
       --force) force=--force; shift; continue ;;
-      --dry-run) dry=1; shift; continue ;;
-      --no-report) report=0; shift; continue ;;
-      --data-only) data_only=1; shift; continue ;;
+      --dry-run) pl_dry=1; shift; continue ;;
+      --no-report) pl_report=0; shift; continue ;;
+      --data-only) pl_data_only=1; shift; continue ;;
     esac
     local flag=$1
     case "$flag" in
@@ -226,7 +226,7 @@ pl_parse_flags() {
       --threads) threads=$value ;;
       --control-noise) control_noise=$value ;;
       --splits) splits=$value ;;
-      --results-list) results_list=$value ;;
+      --results-list) pl_results_list=$value ;;
     esac
   done
   case "$preset" in tiny|small|paper) ;; *)
@@ -352,7 +352,7 @@ pl_slug() { local s=${1//[^A-Za-z0-9._-]/-}; echo "${s//--/-}"; }
 # --dry-run, print CMD (shell-quoted, one line on stdout) instead.
 stage() {
   local name=$1; shift
-  if [[ -n "$dry" ]]; then printf '%q' "$1"; shift; printf ' %q' "$@"; echo; return 0; fi
+  if [[ -n "$pl_dry" ]]; then printf '%q' "$1"; shift; printf ' %q' "$@"; echo; return 0; fi
   local t0=$SECONDS rc=0 log
   log="$logs/$(pl_slug "$name").out"
   echo "== $name" >&2
@@ -378,7 +378,7 @@ done_already() {
 # bg NAME CMD...: a stage in the background, at most --jobs at a time.
 running=0
 bg() {
-  if [[ -n "$dry" ]]; then stage "$@"; return 0; fi
+  if [[ -n "$pl_dry" ]]; then stage "$@"; return 0; fi
   if (( running >= jobs )); then wait -n; running=$((running - 1)); fi
   stage "$@" &
   running=$((running + 1))
@@ -455,7 +455,7 @@ pl_check_splits() {
 pl_env_pipeline() {
   cur_env=$1
   local dir=$2
-  [[ -n "$dry" ]] || mkdir -p "$dir"
+  [[ -n "$pl_dry" ]] || mkdir -p "$dir"
   pl_domain_tasks "$cur_env" "$dir"
   [[ -n "$TRAIN_TASKS" && ${#EVAL_TASKS[@]} -gt 0 ]] ||
     pl_fail "domain_tasks gave no task files for $cur_env"
@@ -464,7 +464,7 @@ pl_env_pipeline() {
   for f in "$TRAIN_TASKS" "${EVAL_TASKS[@]}" "${STREAM_FILES[@]}"; do
     while IFS= read -r g; do
       # with --dry-run a file the domain writes into DIR (the quadruped's paper task) is not there
-      [[ -f "$g" || ( -n "$dry" && "$g" == "$dir"/* ) ]] || pl_fail "no task file $g"
+      [[ -f "$g" || ( -n "$pl_dry" && "$g" == "$dir"/* ) ]] || pl_fail "no task file $g"
     done <<< "$f"
   done
 
@@ -481,7 +481,7 @@ pl_env_pipeline() {
   closure="$dir/closure.json"
   done_already "$closure" || stage "${prefix}closure" "$DOPPLER" closure "$TRAIN_TASKS" \
     --env "$cur_env" -o "$closure" $force
-  (( ! data_only )) || return 0
+  (( ! pl_data_only )) || return 0
 
   local ltl=() subset=() plan_extra=() rollout_extra perturb_extra resume=() starts_flag=()
   [[ -n "$tasks" ]] && subset=(--tasks "$tasks")
@@ -491,7 +491,7 @@ pl_env_pipeline() {
   local seed run role method plans r t0
   for seed in $seeds; do
     run="$dir/seed-$seed"
-    [[ -n "$dry" ]] || mkdir -p "$run"
+    [[ -n "$pl_dry" ]] || mkdir -p "$run"
     for role in $NEEDED; do pl_train_role "$role" "$run" "$seed"; done
     t0=$SECONDS  # plans run in the foreground while earlier rollouts run beside them
     local before=$stages_run
@@ -529,7 +529,7 @@ pl_env_pipeline() {
       done
     done
     wait_all
-    if [[ -z "$dry" ]] && (( stages_run > before )); then
+    if [[ -z "$pl_dry" ]] && (( stages_run > before )); then
       printf '%s\t%s\n' "${prefix}plans + rollouts seed $seed" "$((SECONDS - t0))" >> "$timings"
     fi
   done
@@ -552,7 +552,7 @@ pipeline_main() {
   pl_needed_roles
   pl_check_splits "$envs"
   out=${out:-runs/$env-$preset}
-  if [[ -n "$dry" ]]; then
+  if [[ -n "$pl_dry" ]]; then
     out=$(realpath -m -- "$out") logs=/dev/null timings=/dev/null
   else
     mkdir -p "$out"
@@ -566,7 +566,7 @@ pipeline_main() {
   trap 'pl_cleanup; trap - EXIT; exit 130' INT
   trap 'pl_cleanup; trap - EXIT; exit 143' TERM
   echo "== ${PIPELINE_NAME} --preset $preset --env $env: methods $methods; models per seed:" \
-    "$NEEDED; splits $splits; out $out${dry:+ (dry run)}" >&2
+    "$NEEDED; splits $splits; out $out${pl_dry:+ (dry run)}" >&2
 
   results=()
   stages_run=0
@@ -576,10 +576,16 @@ pipeline_main() {
     if (( n > 1 )); then prefix="$e: "; pl_env_pipeline "$e" "$out/$e"
     else prefix=""; pl_env_pipeline "$e" "$out"; fi
   done
-  if (( data_only )); then echo "== done: the data and the closure (--data-only)" >&2; return 0; fi
-  [[ -z "$results_list" ]] || printf '%s\n' "${results[@]}" > "$results_list"
-  if (( ! report )); then echo "== done: ${#results[@]} rollout results (--no-report)" >&2; return 0; fi
-  if [[ -n "$dry" ]]; then
+  if (( pl_data_only )); then
+    echo "== done: the data and the closure (--data-only)" >&2
+    return 0
+  fi
+  [[ -z "$pl_results_list" ]] || printf '%s\n' "${results[@]}" > "$pl_results_list"
+  if (( ! pl_report )); then
+    echo "== done: ${#results[@]} rollout results (--no-report)" >&2
+    return 0
+  fi
+  if [[ -n "$pl_dry" ]]; then
     stage report "$DOPPLER" report "${results[@]}" -o "$out/report" --paper --force
     return 0
   fi

@@ -189,8 +189,8 @@ def test_bad_flags_exit_2_with_one_line(tmp_path):
 MISSING_VAL = """source {root}/stages/maze2d.sh
 domain_tasks() {{
   TRAIN_TASKS="$TASKS_DIR/maze2d-until-train.txt"
-  SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/maze2d-until-test.txt"
-               [val]="{missing}")
+  declare -gA SPLIT_TASKS=([train]="$TRAIN_TASKS" [test]="$TASKS_DIR/maze2d-until-test.txt"
+                         [val]="{missing}")
   EVAL_TASKS=("$TRAIN_TASKS" "${{SPLIT_TASKS[test]}}")
 }}
 pipeline_main "$@"
