@@ -149,7 +149,8 @@ def test_a_run_reports_every_seed_into_the_results_folder_and_resumes(tmp_path):
     keeps the report's small files (episodes.csv gzipped, no report.html) in RESULTS/NAME/;
     the same command again runs no stage but the report."""
     results = tmp_path / "results"
-    args = ("--table", "4", "--preset", "tiny", "--results", results, "--video", "0")
+    args = ("--table", "4", "--preset", "tiny", "--results", results, "--video", "0",
+            "--lanes", "2")
     r, log = tables(tmp_path, *args)
     assert r.code == 0, r.err
     lines = [shlex.split(line) for line in log.read_text().splitlines()]
