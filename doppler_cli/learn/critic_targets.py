@@ -68,11 +68,13 @@ def bellman_targets(
     noise_std: float,
     noise_clip: float,
     generator: torch.Generator | None = None,
+    embeddings: tuple[Tensor, Tensor] | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Targets of Algorithm 1 for a batch: the proposal (B, M, O) with the highest target Q1
     at (s_k, φ_k), plus clipped Gaussian noise, scored by both target critics; returns
-    ``(y (B,), index of the chosen proposal (B,))``."""
-    e1, e2 = target.embed(graph)
+    ``(y (B,), index of the chosen proposal (B,))``. ``embeddings``: ``target.embed(graph)``
+    when the caller already holds it (the target networks change only at a Polyak update)."""
+    e1, e2 = target.embed(graph) if embeddings is None else embeddings
     f1, f2 = e1[next_pos], e2[next_pos]
     q_all = target.q1.value(next_state[:, None, :], proposals, f1[:, None, :])
     best = q_all.argmax(dim=1)
@@ -117,8 +119,10 @@ class WindowRun:
         self.sample_batch = sample_batch
 
     def windows(self, which: Tensor) -> Tensor:
+        """(B,) window numbers -> (B, H, D) normalized windows (one ``index_select``: the
+        same copy as ``data_n[rows]``, without advanced indexing's slower general path)."""
         rows = self.starts[which][:, None] + self.offsets
-        return self.data_n[rows]
+        return self.data_n.index_select(0, rows.reshape(-1)).view(*rows.shape, -1)
 
     def propose_at_ends(self, which: Tensor, gen: torch.Generator) -> Tensor:
         """Proposal features (B, M, O) at the end states of windows ``which``."""
@@ -220,7 +224,8 @@ class BankTargets(TargetSource):
               ) -> tuple[Tensor, Tensor]:
         slots = torch.randint(self.states, (batch_size,), generator=gen)
         slots = slots.to(self.which.device)
-        return self.which[slots], self.options[slots]
+        # index_select: the rows ``options[slots]`` copies, several times faster on a CPU.
+        return self.which.index_select(0, slots), self.options.index_select(0, slots)
 
 
 def make_source(config: Any, world: int = 1) -> TargetSource:

@@ -108,7 +108,9 @@ class WindowSampler:
     def gather(self, which: Tensor) -> Tensor:
         """(B,) window numbers -> (B, H, D) windows."""
         rows = self.starts[which.to(self.starts.device)][:, None] + self._offsets
-        return self.data[rows]
+        # index_select of the flat rows: the same copy as ``data[rows]``, without advanced
+        # indexing's general path (several times slower on a CPU for a batch of windows).
+        return self.data.index_select(0, rows.reshape(-1)).view(*rows.shape, -1)
 
     def batch(self, batch_size: int, generator: torch.Generator) -> Tensor:
         """A uniform random batch (B, H, D)."""
