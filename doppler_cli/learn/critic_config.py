@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from doppler_cli.errors import InputError
 
+from .schedules import LR_SCHEDULES
 from .settings import check_holdout, check_lr, resolve, setting
 
 if TYPE_CHECKING:
@@ -45,6 +46,10 @@ class CriticTrainConfig:
                                 "steps; 0 never.", minimum=0)
     checkpoint_every: int = setting("Save the training state every N steps.", minimum=1)
     log_every: int = setting("Write a metrics record every N steps.", minimum=1)
+    lr_schedule: str = setting(
+        "Learning-rate schedule: constant (the rate at every step) or cosine (from the rate "
+        "down to 0 over --steps; for runs with fewer steps).", kind="choice",
+        choices=LR_SCHEDULES, default="constant")
     gamma: float = setting("Discount per step.", kind="float", default=0.997)
     tau: float = setting("Polyak rate of the target networks.", kind="float", default=0.005)
     target_every: int = setting("Update the target networks every N steps.", default=2,
@@ -106,6 +111,8 @@ class CriticTrainConfig:
             del d["option_dims"]  # training states from before the field resume as they were
         else:
             d["option_dims"] = list(self.option_dims)
+        if self.lr_schedule == "constant":
+            del d["lr_schedule"]  # absent by default: configs of earlier runs stay
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,
@@ -151,6 +158,9 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
         raise InputError(f"--targets must be one of {', '.join(TARGET_MODES)}, got "
                          f"'{cfg.targets}'")
     check_lr(cfg.lr)
+    if cfg.lr_schedule not in LR_SCHEDULES:
+        raise InputError(f"--lr-schedule must be one of {', '.join(LR_SCHEDULES)}, got "
+                         f"'{cfg.lr_schedule}'")
     if not 0.0 < cfg.gamma <= 1.0:
         raise InputError(f"--gamma must be in (0, 1], got {cfg.gamma}")
     if not 0.0 < cfg.tau <= 1.0:

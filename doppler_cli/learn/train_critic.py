@@ -101,6 +101,7 @@ from .data import (
 )
 from .loop import Done, RunOptions, Tick, Trainer, run
 from .run import Dist, RunPaths, check_same_run, check_state_format, check_state_inputs, cpu_state
+from .schedules import apply_schedule
 from .transitions import TransitionTable
 from .windows import masked_window_starts, transitions
 
@@ -237,6 +238,7 @@ class CriticTrainer(Trainer):
                             LimitsNormalizer.from_state(self.normalizer.to_state()))
         self.critic = self.module = critic.to(dd.device)
         self.target = make_target(self.critic)
+        self._target_emb: tuple[torch.Tensor, torch.Tensor] | None = None
         self.optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr, foreach=True)
 
     def load(self, state: Mapping[str, Any], where: Path, dd: Dist, seed: int) -> None:
@@ -244,6 +246,7 @@ class CriticTrainer(Trainer):
                          inputs=self.inputs, seed=seed, world=dd.world)
         self.critic.load_state_dict(state["critic"])
         self.target.load_state_dict(state["target"])
+        self._target_emb = None
         self.last = dict(state.get("last") or {})
 
     def prepare(self, dd: Dist, step: int, seed: int) -> None:
@@ -298,9 +301,18 @@ class CriticTrainer(Trainer):
         return {"train": self.config.to_dict(), "critic": self.critic_cfg.to_dict(),
                 "world_size": dd.world, "device": dd.device.type, "inputs": self.inputs}
 
+    def target_embeddings(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The target encoder's closure embeddings, computed once per Polyak update: between
+        two updates the target weights and the graph are the same, so is the embedding."""
+        if self._target_emb is None:
+            with torch.no_grad():
+                self._target_emb = self.target.embed(self.all_graphs)
+        return self._target_emb
+
     def step(self, step: int) -> torch.Tensor:
         config, critic, k, dev = self.config, self.critic, self.k, self.dd.device
         self.source.maintain(step)
+        apply_schedule(self.optimizer, config.lr_schedule, config.lr, step, config.steps)
         gen = key_generator(self.seed, self.dd.rank, _TAG_STEP, step)
         which, proposals = self.source.batch(self.batch, gen, step)
         phi = draw_formulas(self.pool, self.batch, gen, true_index=self.true_row,
@@ -317,7 +329,7 @@ class CriticTrainer(Trainer):
         self.y, _ = bellman_targets(
             self.target, sk, self.all_graphs, torch.as_tensor(nxt_np, device=dev), proposals,
             self.reward, self.done, gamma=config.gamma, k=k, noise_std=config.noise_std,
-            noise_clip=config.noise_clip, generator=gen)
+            noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings())
         q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev))
         loss = F.mse_loss(q1, self.y) + F.mse_loss(q2, self.y)
         self.optimizer.zero_grad(set_to_none=True)
@@ -325,6 +337,7 @@ class CriticTrainer(Trainer):
         self.optimizer.step()
         if (step + 1) % config.target_every == 0:
             polyak_update(self.target, critic, config.tau)
+            self._target_emb = None
         self.qd = q1.detach()
         return loss
 

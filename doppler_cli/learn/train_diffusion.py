@@ -44,6 +44,7 @@ from .data import TrainingData, load_training_data
 from .diffusion_config import PRESETS, TrainConfig, resolve_config
 from .loop import Done, RunOptions, Tick, Trainer, run
 from .run import Dist, RunPaths, check_same_run, check_state_format, cpu_state
+from .schedules import apply_schedule
 from .windows import WindowSampler, transitions, window_starts
 
 __all__ = ["PRESETS", "TrainConfig", "TrainingData", "load_training_data", "make_optimizer",
@@ -164,6 +165,8 @@ class DiffusionTrainer(Trainer):
             self.config.horizon)
 
     def step(self, step: int) -> torch.Tensor:
+        config = self.config
+        apply_schedule(self.optimizer, config.lr_schedule, config.lr, step, config.steps)
         return train_step(self.model, self.net, self.optimizer, self.ema, self.sampler,
                           self.batch, _step_generator(self.seed, self.dd.rank, step))
 
