@@ -25,7 +25,8 @@ LAYERS: list[set[str]] = [
     {"planning"},
     {"evaluation"},
     {"commands"},
-    {"cli", "__main__"},
+    {"cli"},
+    {"__main__"},
 ]
 
 
