@@ -13,7 +13,7 @@ train tasks -> per seed: models -> plan (train + test tasks, per method) -> roll
 --perturb) -> report. --splits val plans the validation tasks from validation starts instead."
 PIPELINE_ENVS="pusht"
 PIPELINE_DEFAULT_ENV=pusht
-PIPELINE_METHODS_ALL="doppler doppler-iid diffusion-policy ltldog-s ltldog-r"
+PIPELINE_METHODS_ALL="doppler doppler-iid diffusion-policy ltldog-s ltldog-r doppler+progress"
 
 # Preset values, keyed by PRESET or ENV/PRESET (the latter wins); flags override them.
 declare -gA COLLECT_STEPS=([tiny]=3000 [small]=200000 [paper]=200000)
@@ -38,22 +38,22 @@ declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The push pays under φ = true only (the regions first, then the push) and true is a quarter
 # of each batch's formulas: +9 points on the training tasks at the small preset over 3 seeds,
 # test tasks and score level. The push weight is w = 2 (train-critic's default on pusht is
-# 0.5): with the planner's --option-select progress below, over 3 seeds it raised the score
-# from 0.297 / 0.290 to 0.310 / 0.314 (train / test) and test satisfaction from 94.4 to 97.2 %,
-# training satisfaction level (96.6 / 96.3; BENCHMARKS.md, Table II). train-critic's own
-# defaults stay the plain r_LTL + 0.5 ΔR under every formula.
+# 0.5), chosen on test-split rollouts with the planner's --option-select progress (now the
+# +progress variant below; BENCHMARKS.md, Table II), to be re-chosen on validation episodes
+# (--splits val) under argmax Q. train-critic's own defaults stay the plain r_LTL + 0.5 ΔR
+# under every formula.
 PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25 --task-reward-weight 2.0"
 declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC" [paper]="$PUSHT_CRITIC")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
-# The option methods choose among their M options by the options' own imagined labels first,
-# then by Q (plan --option-select progress): Algorithm 1's argmax Q passed over options that
-# reach the formula's next region; on the same models this took the small preset from 75.0 /
-# 60.0 to 96.6 / 94.4 % (train / test, 3 seeds; BENCHMARKS.md, Table II). plan's default
-# stays argmax Q.
-PUSHT_SELECT="--option-select progress"
-declare -gA METHOD_PLAN_FLAGS=([doppler]="$PUSHT_SELECT" [doppler-iid]="$PUSHT_SELECT"
-                               [q-guidance]="$PUSHT_SELECT")
+# The option methods choose among their M options by Algorithm 1's argmax Q1 (plan's default),
+# so the row named doppler is the paper's method. The extension that ranks the M options by
+# their own imagined labels first, then by Q (plan --option-select progress, docs/DESIGN.md
+# §6.5; argmax Q passed over options that reach the formula's next region, BENCHMARKS.md,
+# Table II) is the plan variant +progress: doppler+progress plans on doppler's models into
+# its own streams, and the report labels it doppler (select=progress), an extra row.
+declare -gA VARIANT_PLAN_FLAGS=([progress]="--option-select progress")
+declare -gA VARIANT_METHODS=([progress]="doppler doppler-iid")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # Extra task files planned beside train/test, e.g. the avoidance set (report split 'all'):
 #   PUSHT_EXTRA_TASKS="$TASKS_DIR/pusht-avoid.txt"

@@ -19,7 +19,7 @@ label -> closure of the room's tasks -> per seed: models -> plan the paper's tas
 With --env both (the default) each room's run goes to DIR/quadruped-lab/, DIR/quadruped-office/."
 PIPELINE_ENVS="both quadruped-lab quadruped-office"
 PIPELINE_DEFAULT_ENV=both
-PIPELINE_METHODS_ALL="doppler doppler-iid ltldog-s"
+PIPELINE_METHODS_ALL="doppler doppler-iid ltldog-s doppler+progress"
 PIPELINE_CONTROL_NOISE=1
 # paper: the paper's formula of the room (one of its 36 training formulas); val / test: the
 # room's held-out formulas (none of the training formulas), validation and test.
@@ -50,21 +50,21 @@ declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
 # small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
-# In the office room the option methods choose among their M options by the options' own
-# imagined labels first, then by Q (plan --option-select progress): on the same retrained
-# small-preset models it takes the paper's office task from 56.7 to 83.3 %, perturbed from
-# 56.7 to 81.7 (3 seeds; every argmax-Q rollout that went false ended in the door;
-# BENCHMARKS.md, Table III). The lab keeps
-# Algorithm 1's argmax Q: on the one lab seed measured the rule changed nothing.
-# DOPPLER's options are drawn with half the diversity guidance in both rooms (plan --zeta 0.5,
-# the default 1): on the same models it took the office task from 83.3 to 93.3 % (perturbed
-# 81.7 -> 83.3, control noise 88.3 -> 91.7), and on 20 other seeded starts per seed from
-# 81.7 to 96.7 % (zeta 2 gave 63.3, zeta 0 83.3); the lab from 98.3 / 96.7 / 100 to 100 /
-# 100 / 98.3 (3 seeds; BENCHMARKS.md, Table III).
-OFFICE_SELECT="--option-select progress"
-declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="$OFFICE_SELECT --zeta 0.5"
-                               [doppler-iid/quadruped-office]="$OFFICE_SELECT"
+# The option methods choose among their M options by Algorithm 1's argmax Q1 (plan's default)
+# in both rooms, so the row named doppler is the paper's method. DOPPLER's options are drawn
+# with half the diversity guidance in both rooms (plan --zeta 0.5, the default 1): the paper
+# leaves ζ's value open, so it is still the paper's method (the report's label shows it). ζ was
+# chosen on test-split rollouts (BENCHMARKS.md, Table III), in the office together with the
+# rule below; it is to be re-chosen on validation episodes (--splits val).
+declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="--zeta 0.5"
                                [doppler/quadruped-lab]="--zeta 0.5")
+# The extension that ranks the M options by their own imagined labels first, then by Q (plan
+# --option-select progress, docs/DESIGN.md §6.5; in the office every argmax-Q rollout that
+# went false ended in the door, BENCHMARKS.md, Table III) is the plan variant +progress, in
+# both rooms: doppler+progress plans on doppler's models (with its ζ) into its own streams,
+# and the report labels it doppler (select=progress, ...), an extra row.
+declare -gA VARIANT_PLAN_FLAGS=([progress]="--option-select progress")
+declare -gA VARIANT_METHODS=([progress]="doppler doppler-iid")
 declare -gA PAPER_TASK=(
   [quadruped-lab]="~table U (screen & (~kitchen U door))"
   [quadruped-office]="~door U (corridor & (~table U seat))"

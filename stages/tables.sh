@@ -26,9 +26,10 @@ Runs the pipeline of one table of the paper under its protocol (all tasks of the
 report's small files (summary.json, report.md, episodes.csv.gz, figures) to the results folder.
 
   Table I    Maze2d (medium, large): diffuser ltldog-s ltldog-r doppler; train and test LTLs
-  Table II   PushT: diffusion-policy ltldog-s ltldog-r doppler; train and test LTLs
-  Table III  quadruped lab and office: ltldog-s doppler; the paper's formula of each room and
-             the room's held-out formulas; also --control-noise 0.1
+  Table II   PushT: diffusion-policy ltldog-s ltldog-r doppler doppler+progress; train and
+             test LTLs
+  Table III  quadruped lab and office: ltldog-s doppler doppler+progress; the paper's formula
+             of each room and the room's held-out formulas; also --control-noise 0.1
   Table IV   Maze2d-Large ablation: q-guidance doppler-iid (w/o diversity) doppler
 
 Flags:
@@ -58,6 +59,10 @@ Flags:
   -h, --help            this help
   -- STAGE-FLAGS        passed to stages/DOMAIN.sh after the table's flags (they win), e.g.
                         --collect-steps 3000 --diffusion-steps 40 --critic-steps 30
+
+doppler is Algorithm 1 + 2 as published (argmax Q1; ζ, which the paper leaves open, as the
+domain sets it). doppler+progress is the same models planned with --option-select progress,
+an extension: its own row, doppler (select=progress), never beside the paper's figures.
 
 Rerunning the same command skips what is done (models, plans and rollouts that exist; an
 interrupted training or rollout resumes) and redoes the report. A missing task file of the
@@ -89,7 +94,9 @@ while [[ $# -gt 0 ]]; do
 done
 
 # The tables: the domain's stage script, the env(s) (--env of the script), the results name of
-# each, the methods, the extra flags of the script.
+# each, the methods, the extra flags of the script. doppler is the paper's method (Algorithm 1
+# + 2); doppler+progress (Tables II and III) the --option-select progress extension on the same
+# models, planned and rolled out beside it, reported as its own row.
 case "$table" in
   1) domain=maze2d methods="diffuser ltldog-s ltldog-r doppler" extra=()
      case "$t_env" in
@@ -97,8 +104,10 @@ case "$table" in
        maze2d-medium|maze2d-large) envs=$t_env ;;
        *) usage_error "--env must be maze2d-medium or maze2d-large for Table I, got '$t_env'" ;;
      esac ;;
-  2) domain=pusht envs=pusht methods="diffusion-policy ltldog-s ltldog-r doppler" extra=() ;;
-  3) domain=quadruped envs=both methods="ltldog-s doppler" extra=(--control-noise 0.1) ;;
+  2) domain=pusht envs=pusht extra=()
+     methods="diffusion-policy ltldog-s ltldog-r doppler doppler+progress" ;;
+  3) domain=quadruped envs=both extra=(--control-noise 0.1)
+     methods="ltldog-s doppler doppler+progress" ;;
   4) domain=maze2d envs=maze2d-large methods="q-guidance doppler-iid doppler" extra=() ;;
   "") usage_error "--table is required" ;;
   *) usage_error "--table must be 1, 2, 3 or 4, got '$table'" ;;

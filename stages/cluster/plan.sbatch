@@ -9,7 +9,8 @@
 #SBATCH --requeue
 # One array task = one (seed, method): task i plans with SEEDS[i / M] and METHODS[i % M]
 # (M methods) every evaluation task of the env from STARTS seeded starts into
-# DIR/seed-S/plans-M.jsonl (the paper's planning column; the stream the rollouts run).
+# DIR/seed-S/plans-M.jsonl (the paper's planning column; the stream the rollouts run). A method
+# spec M+V (a plan variant) plans --method M with V's extra flags on M's models.
 source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
 cl_load
 read -ra seeds_a <<< "$SEEDS"
@@ -26,5 +27,5 @@ subset=()
 [[ -n "${TASKS:-}" ]] && subset=(--tasks "$TASKS")
 read -ra extra <<< "$(pl_plan_flags "$method")"
 cl_step "plan $method seed $seed" "$DOPPLER" plan "${ltl[@]}" "${subset[@]}" --env "$ENV" \
-  --models "$run" --method "$method" --starts "$RUN_STARTS" --seed "$seed" --device "$DEVICE" \
-  --threads 1 "${extra[@]}" -o "$plans"
+  --models "$run" --method "$(pl_method "$method")" --starts "$RUN_STARTS" --seed "$seed" \
+  --device "$DEVICE" --threads 1 "${extra[@]}" -o "$plans"

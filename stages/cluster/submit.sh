@@ -110,6 +110,7 @@ methods=${methods:-$(pl_value METHODS)}
 pl_query_registry
 pl_resolve_methods "$methods"
 pl_needed_roles
+pl_check_variants "$env"
 out=${c_out:-runs/cluster-$env-$preset}
 mkdir -p "$out/slurm" "$out/logs"
 out=$(cd "$out" && pwd)

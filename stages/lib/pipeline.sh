@@ -10,8 +10,10 @@
 #   PIPELINE_ENVS="maze2d-medium maze2d-large"   accepted --env values
 #   PIPELINE_DEFAULT_ENV=maze2d-medium
 #   PIPELINE_METHODS_ALL="doppler doppler-iid ..."   what --methods all means (the methods valid
-#                                            for the domain; those the installed doppler does
-#                                            not register yet are skipped with a warning)
+#                                            for the domain, and the plan variants M+V that are
+#                                            its extensions; those whose method the installed
+#                                            doppler does not register yet are skipped with a
+#                                            warning)
 #   PIPELINE_CONTROL_NOISE=1                 (optional) accept --control-noise X
 #   PIPELINE_SPLITS="train test val"         (optional) accepted --splits values (this default)
 #   PIPELINE_DEFAULT_SPLITS="train test"     (optional) the splits planned without --splits,
@@ -33,6 +35,15 @@
 #                            METHOD/ENV, METHOD/PRESET or METHOD (the first set wins), after
 #                            PLAN_FLAGS: e.g. --option-select, which plan refuses for methods
 #                            that do not choose among options
+#   VARIANT_PLAN_FLAGS (optional) the domain's plan variants: VARIANT's extra plan flags, keyed
+#                            by VARIANT/ENV/PRESET, VARIANT/ENV, VARIANT/PRESET or VARIANT (the
+#                            first set wins). A method spec M+V (e.g. doppler+progress) plans
+#                            with --method M, M's METHOD_PLAN_FLAGS, then V's flags, on M's
+#                            models (it trains nothing M does not), into its own streams
+#                            plans-M+V[-SPLIT].jsonl, rollout-M+V[-SPLIT][-COND].zarr: another
+#                            decision rule beside the method as published, its own report row
+#   VARIANT_METHODS (optional) the methods a variant applies to, keyed by VARIANT (default: any
+#                            method of the domain)
 #   domain_envs ENV          print the env ids that --env ENV stands for (default: ENV)
 #   domain_tasks ENV DIR     set TRAIN_TASKS (the closure's task file), EVAL_TASKS (array: the
 #                            task files of the default splits, planned together) and
@@ -83,7 +94,8 @@ pl_fail() { echo "${PIPELINE_NAME}: error: $*" >&2; exit 1; }
 pl_is_uint() { [[ $1 =~ ^[0-9]+$ ]]; }
 
 pipeline_usage() {
-  local noise=""
+  local noise="" variants
+  variants=$(pl_variant_help)
   [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] && noise="
   --control-noise X           also roll out every method with Gaussian actuation noise of std X
                               (env units) into rollout-M-noise.zarr (report condition 'noise X')"
@@ -104,7 +116,10 @@ Flags (each overrides the preset's value):
                               validation tasks from other starts (--starts-seed
                               ${PL_VAL_STARTS_SEED}) into plans-M-val.jsonl, rollout-M-val*.zarr
   --methods "M ..."           planning methods, or 'all' (${PIPELINE_METHODS_ALL}); each
-                              method's models are trained only when it is asked for
+                              method's models are trained only when it is asked for. M+V:
+                              method M with plan variant V's extra flags, on M's models (no
+                              training of its own), into plans-M+V.jsonl, rollout-M+V*.zarr,
+                              its own report row${variants}
   --collect-steps N           steps of non-expert data to collect
   --diffusion-steps N         training steps of the diffusion models (options, plan, policy)
   --critic-steps N            training steps of the option critic
@@ -169,11 +184,39 @@ pl_role_flags() {
     *) PL_FLAGS=("${extra[@]}" "${steps[@]}") ;;
   esac
 }
-# pl_plan_flags METHOD: PLAN_FLAGS, then METHOD_PLAN_FLAGS of METHOD in the current env and
-# preset (keys METHOD/ENV/PRESET, METHOD/ENV, METHOD/PRESET, METHOD; word-split by the caller).
+# pl_method SPEC: the method (plan --method) of a method spec: M of M and of M+V.
+pl_method() { printf '%s' "${1%%+*}"; }
+# pl_variant_flags VARIANT: VARIANT_PLAN_FLAGS of VARIANT in the current env and preset.
+pl_variant_flags() {
+  pl_lookup VARIANT_PLAN_FLAGS "$1/$cur_env/$preset" "$1/$cur_env" "$1/$preset" "$1"
+}
+# pl_plan_flags SPEC: PLAN_FLAGS, then METHOD_PLAN_FLAGS of SPEC's method in the current env and
+# preset (keys METHOD/ENV/PRESET, METHOD/ENV, METHOD/PRESET, METHOD), then, for M+V, V's
+# VARIANT_PLAN_FLAGS (word-split by the caller).
 pl_plan_flags() {
-  printf '%s %s' "$(pl_value PLAN_FLAGS)" "$(pl_lookup METHOD_PLAN_FLAGS "$1/$cur_env/$preset" \
-    "$1/$cur_env" "$1/$preset" "$1")"
+  local m=${1%%+*}
+  printf '%s %s' "$(pl_value PLAN_FLAGS)" "$(pl_lookup METHOD_PLAN_FLAGS "$m/$cur_env/$preset" \
+    "$m/$cur_env" "$m/$preset" "$m")"
+  [[ $1 != *+* ]] || printf ' %s' "$(pl_variant_flags "${1#*+}")"
+}
+# pl_variants: the domain's plan variants (the names VARIANT_PLAN_FLAGS is keyed by), sorted.
+pl_variants() {
+  [[ "$(declare -p VARIANT_PLAN_FLAGS 2>/dev/null)" == "declare -A"* ]] || return 0
+  local k
+  for k in "${!VARIANT_PLAN_FLAGS[@]}"; do echo "${k%%/*}"; done | sort -u | tr '\n' ' ' |
+    sed 's/ $//'
+}
+# pl_variant_help: --help's lines on the domain's variants (none: nothing).
+pl_variant_help() {
+  local v flags
+  for v in $(pl_variants); do
+    flags=$(pl_lookup VARIANT_PLAN_FLAGS "$v")
+    printf '\n                              M+%s: M with %s' "$v" \
+      "${flags:-its flags of the env and preset}"
+    if [[ -n "$(pl_lookup VARIANT_METHODS "$v")" ]]; then
+      printf ' (M: %s)' "$(pl_lookup VARIANT_METHODS "$v")"
+    fi
+  done
 }
 
 pl_preset_table() {
@@ -290,22 +333,52 @@ pl_resolve_methods() {
   local requested=$1 m resolved="" skipped=""
   if [[ "$requested" == all ]]; then
     for m in $PIPELINE_METHODS_ALL; do
-      if [[ " $REGISTERED " == *" $m "* ]]; then resolved+=" $m"; else skipped+=" $m"; fi
+      if [[ " $REGISTERED " == *" ${m%%+*} "* ]]; then resolved+=" $m"; else skipped+=" $m"; fi
     done
     [[ -z "$skipped" ]] || echo "${PIPELINE_NAME}: warning: --methods all: not registered" \
       "by this doppler yet, skipped:$skipped" >&2
   else
+    local base
     for m in $requested; do
-      [[ " $PIPELINE_METHODS_ALL " == *" $m "* ]] ||
-        pl_usage_error "--methods: '$m' is not a method of this domain (${PIPELINE_METHODS_ALL})"
-      [[ " $REGISTERED " == *" $m "* ]] ||
-        pl_usage_error "--methods: '$m' is not registered by this doppler (it has: $REGISTERED)"
+      base=${m%%+*}
+      [[ " $PIPELINE_METHODS_ALL " == *" $base "* ]] ||
+        pl_usage_error "--methods: '$base' is not a method of this domain (${PIPELINE_METHODS_ALL})"
+      [[ " $REGISTERED " == *" $base "* ]] ||
+        pl_usage_error "--methods: '$base' is not registered by this doppler (it has: $REGISTERED)"
+      [[ $m != *+* ]] || pl_check_variant "$m"
       [[ " $resolved " == *" $m "* ]] || resolved+=" $m"
     done
   fi
   resolved=${resolved# }
   [[ -n "$resolved" ]] || pl_usage_error "--methods: no method to run"
   methods=$resolved
+}
+
+# pl_check_variant M+V: V is one of the domain's variants (exactly one) and applies to M; else
+# exit 2, one line.
+pl_check_variant() {
+  local m=${1%%+*} v=${1#*+} known applies
+  known=$(pl_variants)
+  [[ -n "$v" && " $known " == *" $v "* ]] ||
+    pl_usage_error "--methods: '$1': '$v' is not a plan variant of ${PIPELINE_NAME}" \
+      "(variants: ${known:-none}; a spec is METHOD or METHOD+VARIANT)"
+  applies=$(pl_lookup VARIANT_METHODS "$v")
+  [[ -z "$applies" || " $applies " == *" $m "* ]] ||
+    pl_usage_error "--methods: '$1': variant '$v' applies to $applies only"
+}
+
+# pl_check_variants ENVS: every variant among the methods has plan flags in each env (a variant
+# without them would plan its method's stream again under another name; exit 2, one line).
+pl_check_variants() {
+  local e m
+  for e in $1; do
+    cur_env=$e
+    for m in $methods; do
+      [[ $m != *+* || -n "$(pl_variant_flags "${m#*+}")" ]] ||
+        pl_usage_error "--methods: '$m': variant '${m#*+}' has no plan flags for $e at preset" \
+          "$preset"
+    done
+  done
 }
 
 # pl_needed_roles: NEEDED, the models the methods need (with those their training reads), in
@@ -315,9 +388,9 @@ pl_needed_roles() {
   NEEDED=""
   for r in $PL_ROLES; do
     for m in $methods; do
-      [[ " ${METHOD_TRAINS[$m]} " == *" $r "* ]] || continue
+      [[ " ${METHOD_TRAINS[${m%%+*}]} " == *" $r "* ]] || continue
       [[ ${ROLE_COMMAND[$r]} != - ]] ||
-        pl_fail "method $m needs a '$r' model, which this pipeline cannot train"
+        pl_fail "method ${m%%+*} needs a '$r' model, which this pipeline cannot train"
       NEEDED+=" $r"
       break
     done
@@ -506,7 +579,7 @@ pl_env_pipeline() {
           starts_flag=(--starts-seed "${STREAM_STARTS_SEEDS[$i]}")
         plans="$run/plans-$method$tag.jsonl"
         done_already "$plans" || stage "${prefix}plan $what seed $seed" "$DOPPLER" plan \
-          "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "$method" \
+          "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "${method%%+*}" \
           --starts "$n_starts" "${starts_flag[@]}" --seed "$seed" --threads 1 "${plan_extra[@]}" \
           -o "$plans" $force
         local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
@@ -550,6 +623,7 @@ pipeline_main() {
   pl_query_registry
   pl_resolve_methods "$methods"
   pl_needed_roles
+  pl_check_variants "$envs"
   pl_check_splits "$envs"
   out=${out:-runs/$env-$preset}
   if [[ -n "$pl_dry" ]]; then

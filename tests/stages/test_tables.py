@@ -97,11 +97,12 @@ def test_val_split_plans_the_validation_files_from_other_starts(tmp_path):
     test_plans, val_plans = dry_commands(test.out, "plan"), dry_commands(val.out, "plan")
     assert {value(p, "--method") for p in val_plans} == {"diffusion-policy", "ltldog-s",
                                                          "ltldog-r", "doppler"}
-    assert len(val_plans) == 12 and len(test_plans) == 12
+    assert len(val_plans) == 15 and len(test_plans) == 15  # 5 rows (doppler+progress) x 3 seeds
     for p in val_plans:
         assert values(p, "--ltl-file") == [str(TASKS / "pusht-until-val.txt")]
         assert value(p, "--starts") == "10"
-        assert value(p, "-o").endswith(f"plans-{value(p, '--method')}-val.jsonl")
+        spec = value(p, "--method") + ("+progress" if "--option-select" in p else "")
+        assert value(p, "-o").endswith(f"plans-{spec}-val.jsonl")
     test_seeds = {value(p, "--starts-seed") or "0" for p in test_plans}
     val_seeds = {value(p, "--starts-seed") for p in val_plans}
     assert len(test_seeds) == 1 and len(val_seeds) == 1 and not test_seeds & val_seeds
@@ -109,7 +110,8 @@ def test_val_split_plans_the_validation_files_from_other_starts(tmp_path):
         assert values(p, "--ltl-file") == [str(TASKS / "pusht-until-train.txt"),
                                            str(TASKS / "pusht-until-test.txt")]
     (report,) = dry_commands(val.out, "report")
-    assert all(a.endswith(("-val.zarr", "-val-perturb.zarr")) for a in report[2:26])
+    assert all(a.endswith(("-val.zarr", "-val-perturb.zarr")) for a in report[2:32])
+    assert report[32] == "-o"
     assert value(report, "-o").endswith("reports/val-table2-small")
     assert "docs/results/val/table2/" in val.err
 
@@ -118,7 +120,7 @@ def test_table3_plans_each_rooms_paper_formula_and_held_out_formulas_with_noise(
     r, _ = tables(tmp_path, "--table", "3", "--dry-run")
     assert r.code == 0, r.err
     plans = dry_commands(r.out, "plan")
-    assert len(plans) == 2 * 2 * 2 * 3  # rooms x methods x (paper, test) x seeds
+    assert len(plans) == 2 * 3 * 2 * 3  # rooms x rows x (paper, test) x seeds
     for room in ("quadruped-lab", "quadruped-office"):
         files = {tuple(values(p, "--ltl-file")) for p in plans if value(p, "--env") == room}
         assert files == {(str(tmp_path / "runs" / "quadruped-small" / room / "tasks"
@@ -130,6 +132,36 @@ def test_table3_plans_each_rooms_paper_formula_and_held_out_formulas_with_noise(
     assert len(rollouts) == 3 * len(plans)
     assert sum(value(c, "--control-noise") == "0.1" for c in rollouts) == len(plans)
     assert sum("--perturb" in c for c in rollouts) == len(plans)
+
+
+def method_specs(out: str) -> set[str]:
+    """The method specs a dry run plans: plans-SPEC[-SPLIT].jsonl of each plan command."""
+    names = {Path(value(p, "-o")).name for p in dry_commands(out, "plan")}
+    return {n.removeprefix("plans-").removesuffix(".jsonl").removesuffix("-test")
+            .removesuffix("-val") for n in names}
+
+
+def test_tables_2_and_3_plan_the_paper_method_and_the_progress_rule_beside_it(tmp_path):
+    """Tables II and III: doppler as published (argmax Q1, no --option-select) and
+    doppler+progress, the rule as an extra row on the same models; Tables I and IV run the
+    paper's methods only."""
+    for table, want in (("1", {"diffuser", "ltldog-s", "ltldog-r", "doppler"}),
+                        ("2", {"diffusion-policy", "ltldog-s", "ltldog-r", "doppler",
+                               "doppler+progress"}),
+                        ("3", {"ltldog-s", "doppler", "doppler+progress"}),
+                        ("4", {"q-guidance", "doppler-iid", "doppler"})):
+        r, _ = tables(tmp_path, "--table", table, "--dry-run")
+        assert r.code == 0, r.err
+        assert method_specs(r.out) == want, table
+        for p in dry_commands(r.out, "plan"):
+            variant = "plans-doppler+progress" in value(p, "-o")
+            assert (value(p, "--option-select") == "progress") == variant, p
+            if variant:
+                assert value(p, "--method") == "doppler"
+        if table in "23":
+            assert not [c for c in dry_commands(r.out, "plan") if "+" in value(c, "--models")]
+            (report,) = dry_commands(r.out, "report")
+            assert any("rollout-doppler+progress" in a for a in report)
 
 
 def test_table1_without_env_runs_both_mazes(tmp_path):
