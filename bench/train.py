@@ -20,7 +20,8 @@ code write for the same seed are compared with ``doppler diff`` (exactness of th
 
     git worktree add --detach /tmp/train-base BASE_COMMIT
     .venv/bin/python bench/train.py --base-tree /tmp/train-base
-    .venv/bin/python bench/train.py --base-tree /tmp/train-base --steps 60 --repeats 3
+    .venv/bin/python bench/train.py --base-tree /tmp/train-base --what critic \
+        --thread-counts 1 --repeats 4 --skip-seeds
     .venv/bin/python bench/train.py --profile diffusion --threads 1   # cProfile + torch table
 """
 
@@ -178,14 +179,14 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
     for what in args.what:
         steps = args.steps
         row: dict[str, Any] = {}
-        for threads in (1, 2):
+        for threads in args.thread_counts:
             old, new = [], []
             for r in range(args.repeats):
                 if base is not None:
                     old.append(measure(base, what, work, steps, threads, 0,
-                                       work / f"{what}-old-{threads}.pt"))
+                                       work / f"{what}-old-{threads}-{r}.pt"))
                 new.append(measure(new_tree, what, work, steps, threads, 0,
-                                   work / f"{what}-new-{threads}.pt"))
+                                   work / f"{what}-new-{threads}-{r}.pt"))
                 print(f"{what} threads={threads} repeat {r}: "
                       + (f"old {old[-1]['step_cpu_ms']:.1f} " if old else "")
                       + f"new {new[-1]['step_cpu_ms']:.1f} CPU ms/step", file=sys.stderr)
@@ -198,9 +199,15 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                 cell["speedup_steps_per_s"] = cell["new_steps_per_s"] / cell["old_steps_per_s"]
                 cell["speedup_step_cpu"] = cell["old_step_cpu_ms"] / cell["new_step_cpu_ms"]
                 cell["checkpoints_equal"] = doppler_diff(old[-1]["output"], new[-1]["output"])
+                if len(old) > 1:  # is the base itself reproducible at this thread count?
+                    cell["old_repeats_equal"] = doppler_diff(old[0]["output"], old[1]["output"])
             row[f"threads_{threads}"] = cell
-        row["two_threads_over_one"] = (row["threads_1"]["new_step_wall_ms"]
-                                       / row["threads_2"]["new_step_wall_ms"])
+        if "threads_1" in row and "threads_2" in row:
+            row["two_threads_over_one"] = (row["threads_1"]["new_step_wall_ms"]
+                                           / row["threads_2"]["new_step_wall_ms"])
+        if args.skip_seeds:
+            report[what] = row
+            continue
         # Two seeds: at once as two one-thread processes, or one after the other on 2 threads.
         t0 = time.perf_counter()
         procs = [spawn(None, what, work, steps, 1, s, work / f"{what}-par-{s}.pt")
@@ -258,7 +265,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--what", nargs="+", default=["diffusion", "critic"],
                     choices=["diffusion", "critic"])
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="--profile's thread count")
+    ap.add_argument("--thread-counts", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--skip-seeds", action="store_true", help="no two-seed measurement")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     ap.add_argument("--profile", choices=["diffusion", "critic"])
     ap.add_argument("--worker", choices=["diffusion", "critic"], help=argparse.SUPPRESS)
