@@ -23,7 +23,7 @@ from doppler_cli.commands._options import parse_shard, seed_option, shard_from_e
 from doppler_cli.console import log, progress
 from doppler_cli.errors import InputError
 
-# Per domain (the env id's first word): the default --steps budget (DESIGN §5: maze2d is the
+# Per domain (the env id's first word): the default --steps budget (DESIGN §5.1: maze2d is the
 # D4RL-sized 1M-step stream; PushT and the quadruped are slower simulators) and the frame
 # rate of episode videos (real time where the control rate allows; maze2d's 100 Hz is halved).
 DOMAIN_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -144,7 +144,7 @@ def _import(env_id: str, source: str) -> tuple[dict[str, np.ndarray], dict[str, 
 
 def _import_input(source: str) -> str:
     """The path provenance hashes for an import: a Minari id's local dataset folder."""
-    from doppler_cli.artifacts.importers import minari_data_dir
+    from doppler_cli.artifacts.reimport import minari_data_dir
 
     if Path(source).exists():
         return source
@@ -188,7 +188,7 @@ def collect_command(env_id: str, output: str, steps: int | None, episodes: int |
                     seed: int | None, shard_text: str | None, part_format: str,
                     max_episode_steps: int | None, n_video: int, import_path: str | None,
                     force: bool) -> None:
-    """Collect non-expert data with ENV's scripted collector into a dataset (DESIGN §3).
+    """Collect non-expert data with ENV's scripted collector into a dataset (DESIGN §3.1).
 
     Maze2d: D4RL's noisy waypoint controller to random cells; PushT: noisy pushing mixed with
     wandering; quadruped: noisy waypoint navigation. The same --seed gives identical arrays.
