@@ -1,4 +1,4 @@
-"""Benchmarks of the option critic (issue 5), on a labelled Maze2d-medium dataset.
+"""Benchmarks of the option critic, on a labelled Maze2d-medium dataset.
 
 Three sections, all in one process on the same machine state:
 

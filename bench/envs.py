@@ -3,13 +3,13 @@
 For each env: the raw physics rate of the same model (MuJoCo ``mj_step`` for maze2d and the
 quadruped, pymunk ``space.step`` for PushT), the ``env.step`` rate under random actions, and
 ``collect(...)`` (the scripted collector, stacking included) in steps per second. Also the
-time to collect 1,000,000 maze2d-medium steps (the DESIGN's goal: under 3 minutes on one
+time to collect 1,000,000 maze2d-medium steps (DESIGN §5.1's goal: under 3 minutes on one
 core): measured with ``--full``, otherwise estimated from a 100,000-step run and marked so.
 
 The process pins itself to CPU 0 (``os.sched_setaffinity``, what ``taskset -c 0`` does) and
 caps BLAS/OpenMP threads at 1 before numpy loads; torch is never imported (checked).
 
-    .venv/bin/python bench/envs.py --quick          # a markdown table in ~half a minute
+    .venv/bin/python bench/envs.py --quick          # a markdown table, from small runs
     .venv/bin/python bench/envs.py --json --full    # JSON, with the real 1M-step run
 """
 
@@ -31,7 +31,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-MAZE_GOAL_S = 180.0  # DESIGN: 1M maze2d-medium steps in under 3 minutes on one core
+MAZE_GOAL_S = 180.0  # DESIGN §5.1: 1M maze2d-medium steps in under 3 minutes on one core
 FULL_STEPS = 1_000_000
 ESTIMATE_STEPS = 100_000
 

@@ -20,7 +20,7 @@ Sizes default to the small preset (horizon 32, dim 16, mults 1,2,4, 16 diffusion
 256-256, R-GCN 32 x 8). Weights do not change the cost of a decision, so 1 uses freshly
 initialized models unless ``--models`` is given.
 
-    .venv/bin/python bench/plan.py              # ~3 minutes on an idle 2-core machine
+    .venv/bin/python bench/plan.py              # every section, full repeats (minutes)
     .venv/bin/python bench/plan.py --quick      # fewer repeats and episodes
     .venv/bin/python bench/plan.py --models runs/maze2d-medium-small/seed-0
 """

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# PushT critic trials at the small preset (BENCHMARKS.md, Table II "Tried:"), with the
+# PushT critic trials at the small preset (docs/experiments/pusht.md, the "Tried" notes), with the
 # commands of stages/pusht.sh (doppler only, no perturbation, no video):
 #   bench/pusht-critic-trial.sh data          collect + label + closure into runs/pusht-small-600
 #   bench/pusht-critic-trial.sh diffusion S   option diffusion of seed S

@@ -17,9 +17,11 @@ each episode's states, actions, labels and verdict), and the table says whether 
 agree bit for bit (``same``). With untrained weights no task is decided, so episodes run to
 the step limit: ``--max-options`` caps it (the cost per episode scales with it).
 
-    .venv/bin/python bench/speed.py --base cc871a9                  # ~25 min, loaded 2 cores
-    .venv/bin/python bench/speed.py --base cc871a9 --quick          # 16 episodes, 3 options
-    .venv/bin/python bench/speed.py --base cc871a9 --episodes 64 --max-options 5 --repeats 2
+    .venv/bin/python bench/speed.py --base BASE                  # the full run (long)
+    .venv/bin/python bench/speed.py --base BASE --quick          # 16 episodes, 3 options
+    .venv/bin/python bench/speed.py --base BASE --episodes 64 --max-options 5 --repeats 2
+
+(BASE: the commit to compare against, e.g. the one before a speed change.)
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ from doppler_cli.cli import main
 
 @pytest.fixture(autouse=True)
 def one_thread():
-    """One torch thread: fast and deterministic on the shared 2-core machines (two threads
-    were up to 100x slower for these small models)."""
+    """One torch thread: fast and deterministic on the shared 2-core machines (these models
+    are small, so more threads only contend with the other jobs for the cores)."""
     import torch  # here, not at the top: the LTL tests never need it
 
     old = torch.get_num_threads()

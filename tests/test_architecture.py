@@ -1,4 +1,4 @@
-"""The package map of docs/DESIGN.md §4: packages depend on each other in one direction only.
+"""The package map of DESIGN §4: packages depend on each other in one direction only.
 
 Every import of a ``doppler_cli`` module counts, the lazy ones inside functions too (a lazy
 import is still a dependency: it only moves the cost to the first call).

@@ -1,4 +1,4 @@
-"""The dataset artifact (DESIGN §3): one reader/writer API over zarr and HDF5.
+"""The dataset artifact (DESIGN §3.1): one reader/writer API over zarr and HDF5.
 
 Layout: ``data/obs`` (T, obs_dim) float32, ``data/action`` (T, act_dim) float32,
 ``data/sim_state`` (T, ·) float64, ``meta/episode_ends`` (E,) int64 cumulative; optionally

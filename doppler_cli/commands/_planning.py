@@ -12,9 +12,9 @@ def device_options(f: Callable[..., Any]) -> Callable[..., Any]:
     """``--device`` and ``--threads``."""
     f = click.option("--threads", type=int, default=1, show_default=True,
                      help="CPU threads for torch. A batch of decisions is small and bound by "
-                          "per-call overhead: one thread is fastest on a busy 2-core machine "
-                          "(16x faster than 2 threads under load, measured); raise it for "
-                          "large --batch on idle cores.")(f)
+                          "per-call overhead, so one thread is fastest on a busy 2-core "
+                          "machine (more threads contend with the other jobs for the cores); "
+                          "raise it for large --batch on idle cores.")(f)
     f = click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]), default="cpu",
                      show_default=True,
                      help="Where the models sample and score (auto: cuda when available).")(f)

@@ -30,7 +30,7 @@ from doppler_cli.learn.critic_config import PRESETS, CriticTrainConfig
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Critic checkpoint to write (e.g. RUN/critic.pt); state, metrics and "
                    "preview go beside it.")
-@preset_option("Size preset: tiny (tests, seconds), small (2-core CPU, ~15 min, bank "
+@preset_option("Size preset: tiny (tests, seconds), small (sized for a 2-core CPU, bank "
                "targets), paper (reference scale, fresh targets, GPU).")
 @settings_options(CriticTrainConfig, PRESETS)
 @resume_option

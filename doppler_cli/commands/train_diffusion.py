@@ -23,7 +23,7 @@ from doppler_cli.learn.diffusion_config import PRESETS, TrainConfig
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Checkpoint to write (e.g. RUN/diffusion.pt); state, metrics and preview "
                    "go beside it.")
-@preset_option("Size preset: tiny (tests, seconds), small (2-core CPU, ~15 min), paper "
+@preset_option("Size preset: tiny (tests, seconds), small (sized for a 2-core CPU), paper "
                "(reference scale, GPU).")
 @settings_options(TrainConfig, PRESETS)
 @resume_option

@@ -1,8 +1,9 @@
 """The Env contract every domain implements, and the schematic description of a scene.
 
-Gymnasium-compatible in shape (reset/step/render) without depending on gymnasium: the
-planner and the collectors only need these methods, plus full simulator state save/restore
-(for datasets, seeded starts and the kidnapped-robot perturbation).
+Gymnasium-shaped (reset/step/render) but not a ``gymnasium.Env``: the planner and the
+collectors only need these methods, plus full simulator state save/restore (for datasets,
+seeded starts and the kidnapped-robot perturbation). :mod:`doppler_cli.envs.gym` wraps any of
+them as a registered Gymnasium environment for other people's code.
 """
 
 from __future__ import annotations
@@ -98,8 +99,8 @@ class Env(ABC):
 
         A position the robot cannot occupy (outside the scene, overlapping a wall or
         furniture) raises ``ValueError`` and leaves the env as it was, or is moved to the
-        nearest free spot (PushT's block): ``rollout --perturb`` draws again on the error,
-        and a pose accepted in a wall was how the quadruped left its office (e5d7e1b)."""
+        nearest free spot (PushT's block): ``rollout --perturb`` draws again on the error.
+        A pose accepted inside a wall would let the robot leave its room."""
 
     @abstractmethod
     def schematic(self) -> Schematic:

@@ -1,5 +1,5 @@
 """The collection loop shared by every domain: run a scripted collector for a step or
-episode budget and stack its episodes into the dataset layout (DESIGN §3).
+episode budget and stack its episodes into the dataset layout (DESIGN §3.1).
 
 Shards draw from independent streams spawned from the one seed, so `--shard I/N` jobs on a
 cluster never repeat each other's episodes and each part is reproducible on its own.

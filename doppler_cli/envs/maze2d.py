@@ -56,7 +56,7 @@ PROPOSITIONS = [f"p{k}" for k in range(6)]
 _REGION_Z = -0.095
 _REGION_ALPHA = 0.6  # the index-coloured region sites' opacity over the lit floor
 # What the headlight (ambient .4 + diffuse .8, from the camera's position) multiplies an
-# upward-facing surface's colour by in the top camera: measured 1.20 at the mazes' edges to 1.26
+# upward-facing surface's colour by in the top camera: from 1.20 at the mazes' edges to 1.26
 # right under the camera on the region sites; the middle keeps every region within ~6 levels.
 _LIGHT_GAIN = 1.23
 
@@ -117,8 +117,8 @@ def build_xml(layout_str: str, region_spec: RegionSpec, *, height: int, width: i
   <visual>
     <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
     <map znear=".01"/>
-    <!-- no multisampling: 2.5x faster off-screen frames in software GL; the top-down view is
-         axis-aligned, so only the point's outline loses antialiasing -->
+    <!-- no multisampling: off-screen frames in software GL are much cheaper without it; the
+         top-down view is axis-aligned, so only the point's outline loses antialiasing -->
     <quality offsamples="0"/>
     <global offwidth="{max(width, 640)}" offheight="{max(height, 480)}"/>
   </visual>
@@ -393,7 +393,8 @@ class Maze2dWaypointCollector(Collector):
     - action = p_gain * (waypoint - pos) + d_gain * vel, clipped to +-1, plus N(0, noise^2),
       clipped again;
     - an episode ends once the point is within ``goal_radius`` of the goal cell (D4RL switches
-      goals only when within 0.1 and nearly at rest; the DESIGN cuts at 0.5), or at max_steps.
+      goals only when within 0.1 and nearly at rest; this collector cuts at 0.5, DESIGN §5.3),
+      or at max_steps.
 
     With ``chain=True`` (the default) an episode starts where the previous one on the same env
     ended, so consecutive episodes form D4RL's continuous stream; the first episode, and every

@@ -48,7 +48,7 @@ LAYOUTS: dict[str, str] = {"medium": MEDIUM_MAZE, "large": LARGE_MAZE}
 # D4RL's registered episode lengths (maze2d-medium-v1: 600, maze2d-large-v1: 800).
 MAX_EPISODE_STEPS: dict[str, int] = {"medium": 600, "large": 800}
 
-# DESIGN.md section 5: p0..p5 in obs coordinates (square centres, half-width).
+# DESIGN §5.3: p0..p5 in obs coordinates (square centres, half-width).
 REGION_CENTERS: dict[str, list[tuple[float, float]]] = {
     "medium": [(1.95, 1.15), (2.65, 3.15), (1.95, 4.45), (3.45, 1.95), (4.15, 3.65),
                (3.65, 4.45)],

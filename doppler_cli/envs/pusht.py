@@ -129,10 +129,10 @@ class PushTEnv(Env):
     teleport_dims = (2, 3)
     # In steps, so DOPPLER (k = 31) and Diffusion Policy (8-step chunks) get the same time:
     # twice Diffusion Policy's push-only 300, as these tasks first visit up to two regions in
-    # order. At 300 most of DOPPLER's misses were still open (3 seeds: 46.2 / 34.4 % at 300,
-    # 66.3 / 56.1 % at 600, BENCHMARKS Table II); the env's 300 stays the second verdict.
-    # 50 options would run every satisfied episode, which pushes on until the block is home,
-    # to 1,550 steps.
+    # order before the push, and at 300 most misses are still open, not violated
+    # (docs/experiments/pusht.md, "The step limit"); the env's 300 stays the second verdict.
+    # An option budget (50 options, as Maze2d's) would run every satisfied episode, which
+    # pushes on until the block is home, to 50 * k steps.
     step_budget = 600
 
     def __init__(self, *, render_size: int = 512, friction: float = 0.0,
@@ -341,12 +341,12 @@ class PushTEnv(Env):
         this control step, from the agent position in ``obs`` and the env's own agent velocity
         (obs has none: call it on the env whose state ``obs`` is), clipped to the workspace.
 
-        Asking for the planned position itself, as this did until a4dcf06, moves the agent only
-        30 % of the way from rest (:data:`PD_STEP`): the executed agent lagged its plan, and the
-        push it delivered was a fifth of the push the option imagined (BENCHMARKS.md, Table
-        II). The collected data's actions lead the agent in just this way, so the target is
-        what the data would have done to reach the planned row; the kinematic agent makes it
-        exact."""
+        Why not the planned position itself as the target: one PD step moves the agent only
+        part of the way there (:data:`PD_STEP`), so the executed agent would lag its plan and
+        deliver far less push than the option imagined (docs/experiments/pusht.md, the
+        ``bench/tracking.py`` table). The collected data's actions lead the agent in just this
+        way, so the target is what the data would have done to reach the planned row; the
+        kinematic agent makes it exact."""
         goal = np.asarray(target, dtype=np.float64).reshape(-1)[:2]
         p0 = np.asarray(obs, dtype=np.float64).reshape(-1)[:2]
         v0 = self._state[2:4]
@@ -378,7 +378,7 @@ class PushTEnv(Env):
         return self._random_block_pose(self._state[:2], rng, angle=float(self._state[6]))[:2]
 
     def teleport(self, position: np.ndarray) -> np.ndarray:
-        """Carry the BLOCK (DESIGN §5's PushT perturbation) to ``position``, keeping its angle,
+        """Carry the BLOCK (DESIGN §5.4's PushT perturbation) to ``position``, keeping its angle,
         at rest. If it would overlap the agent or a wall there, it is put at the nearest free
         spot instead (searched on rings of 2 px around ``position``). Returns the obs."""
         p = np.asarray(position, dtype=np.float64).reshape(-1)[:2]

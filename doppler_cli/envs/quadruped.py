@@ -99,9 +99,8 @@ class QuadrupedEnv(Env):
     action_high = ACTION_HIGH
     # 100 options (3,100 steps at k = 31), not the 50 sized for Maze2d: the paper's routes are
     # 9.3 m (lab) and 13.7 m (office), ~500 and ~780 steps at top speed, and a rollout walks
-    # ~1.5x its plan's steps (tracking lag, turns). At 50 most misses were still walking when
-    # cut off: with the same models and start positions, lab seed 2 went from 45 % to 90 % and
-    # office seed 0 from 40 % to 95 % at 100 (BENCHMARKS, Table III).
+    # more steps than its plan (tracking lag, turns), so at 50 most misses are still walking
+    # when cut off (docs/experiments/quadruped.md, "The 50-option limit").
     option_budget = 100
 
     def __init__(

@@ -396,7 +396,7 @@ def _door_xml(d: Door) -> str:
 
 
 # What the scene's lights (headlight, sun, fill) multiply a horizontal floor surface's colour by
-# in the overview camera: measured 1.36-1.45 at the eight key locations (lab, office).
+# in the overview camera: 1.36-1.45 at the eight key locations (lab, office).
 FLOOR_LIGHT_GAIN = 1.39
 
 

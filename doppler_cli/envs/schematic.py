@@ -168,7 +168,7 @@ def _blend_rect(img: np.ndarray, p0: tuple[int, int], p1: tuple[int, int], color
 
 def _blend_poly(img: np.ndarray, poly: np.ndarray, color: RGB, alpha: float) -> None:
     """Blend a filled polygon given in fixed-point pixels; only its bounding box is touched
-    (full-image masks made drawings 5x slower)."""
+    (a full-image mask per polygon would make every drawing pay for the whole image)."""
     h, w = img.shape[:2]
     pts = poly.reshape(-1, 2)
     c0, r0 = np.maximum((pts.min(0) >> _SHIFT) - 1, 0)

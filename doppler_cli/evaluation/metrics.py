@@ -1,4 +1,4 @@
-"""Evaluation metrics (DESIGN §7) from rollout results: per seed, then mean ± std over seeds.
+"""Evaluation metrics (DESIGN §7.4) from rollout results: per seed, then mean ± std over seeds.
 
 Rollout results (``doppler rollout``) hold per episode the rollout outcome and, copied from the
 plan record, the planning outcome; so one results artifact gives both columns of Table I.
@@ -15,7 +15,7 @@ Per split and seed, for planning (``plan``) and rollout (``roll``):
 * ``steps`` -- mean steps of the satisfied episodes (the paper's "successful steps");
 * ``sat_limit`` -- satisfaction at the env's D4RL episode limit (600 / 800 steps for Maze2d);
 * ``replans``, ``perturbations`` -- means per episode (rollout only);
-* ``score`` (PushT, DESIGN §5) -- mean over the episodes of each episode's score, the max over
+* ``score`` (PushT, DESIGN §5.4) -- mean over the episodes of each episode's score, the max over
   its states of clip(coverage / 0.95, 0, 1) (``meta/score``, ``meta/plan_score`` of the
   results; ``planning.results``): ``plan_score`` on the imagined plan, ``roll_score`` in the
   simulator; undefined for envs without a task reward (NaN in the results).

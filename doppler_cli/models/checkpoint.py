@@ -1,4 +1,4 @@
-"""Diffusion checkpoints (DESIGN §3): one ``.pt`` loadable with ``torch.load(weights_only=True)``.
+"""Diffusion checkpoints (DESIGN §3.3): one ``.pt`` loadable with ``torch.load(weights_only=True)``.
 
 Format ``doppler.diffusion/1``, a dict of plain values and tensors::
 
@@ -9,7 +9,7 @@ Format ``doppler.diffusion/1``, a dict of plain values and tensors::
     normalizer    {"mins": (D,), "maxs": (D,)} float32, over [action, obs]
     env_id, env_spec   the env the data came from (dataset attrs)
     training      steps, final loss, batch size, lr, seed, dataset path and content hash
-    provenance    DESIGN §3 provenance (not hashed)
+    provenance    DESIGN §3.7 provenance (not hashed)
     content_hash  sha256 over everything but provenance, as ``doppler diff`` computes it
 
 The training state for ``--resume`` is a separate file (see ``learn.train_diffusion``) written

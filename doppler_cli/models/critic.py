@@ -7,7 +7,7 @@ are deep copies updated by :func:`polyak_update`.
 By default the two heads share one formula encoder (``shared_encoder=True``): the embedding
 is a feature of φ, not a value estimate; what the clipped double-Q minimum needs to be
 independent are the value heads, which are separate networks with separate initializations
-(as with the shared image encoder of SAC-AE/DrQ). Sharing halves the R-GCN work, which was
+(as with the shared image encoder of SAC-AE/DrQ). Sharing halves the R-GCN work, which is
 most of a CPU training step; ``shared_encoder=False`` gives each head its own encoder.
 
 Inputs, all in the diffusion model's normalized units (its limits normalizer, stored in the
@@ -22,7 +22,7 @@ critic), so the critic sees exactly what the sampler produces and the target smo
 * **option** ``o``: the obs of steps 1..k of the option trajectory, flattened (k x obs_dim).
   Step 0 is the start state itself (inpainted); actions are left out by default
   (``option_actions=False``) because options are executed by tracking their *states* (DESIGN
-  §6 planner) and labels depend on states only; the dataset's actions carry the collector's
+  §6.4) and labels depend on states only; the dataset's actions carry the collector's
   exploration noise, which the critic would otherwise have to learn to ignore. With
   ``option_actions=True`` the actions of steps 0..k-1 are appended (the paper's
   ``o = (a_t, s_{t+1})``).
@@ -32,8 +32,8 @@ critic), so the critic sees exactly what the sampler produces and the target smo
   critic can trust there: the candidates that really pushed most imagined no gain at all
   (``bench/decisions.py --push-rule oracle``). A critic that reads the agent's path from the
   real block pose in ``s`` must learn the push from the data's real windows instead; at the
-  small preset it pushed less than the one that reads the full rows (score 0.305 against
-  0.355 and 0.335 on two seeds; BENCHMARKS.md, Table II), so ``stages/pusht.sh`` keeps all.
+  small preset it pushed less than the one that reads the full rows (docs/experiments/pusht.md,
+  "a critic that reads only the agent's path"), so ``stages/pusht.sh`` keeps all.
 * **formula** ``φ``: the root embedding of its graph (32 dims).
 
 The first layer is split into state / option / formula parts (the same function as one

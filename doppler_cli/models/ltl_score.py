@@ -32,10 +32,10 @@ temperature as long as every margin is clear of 0 by more than that (tests/model
 
 F and G are the associative log-sum-exp over the remaining steps (one ``logcumsumexp``);
 Until needs the step-by-step recursion, run in numpy with its adjoint as the backward pass
-(:class:`_SoftUntil`: 10x faster than T autograd steps). Formulas of one *shape* (the same
-syntax tree with propositions renamed, e.g. every ``~a U (b & (~c U d))``) are evaluated
-together in one batch, each row reading its own propositions' margins: a task set has few
-shapes and many formulas.
+(:class:`_SoftUntil`: one autograd node instead of T steps of small torch ops). Formulas of
+one *shape* (the same syntax tree with propositions renamed, e.g. every
+``~a U (b & (~c U d))``) are evaluated together in one batch, each row reading its own
+propositions' margins: a task set has few shapes and many formulas.
 """
 
 from __future__ import annotations
@@ -91,10 +91,11 @@ def _end(like: Tensor, value: float) -> Tensor:
 class _SoftUntil(torch.autograd.Function):
     """``u_t = smax(b_t, smin(a_t, u_{t+1}))``, ``u_T = -BIG``: a (N, T), b (N, T) -> (N, T+1).
 
-    The recursion is sequential in t, and as T small torch ops per step (plus as many autograd
-    nodes) it cost ~0.3 s per evaluation at T = 255, i.e. most of an LTLDoG-S decision (140
-    evaluations). Here the loop runs in float64 numpy (~1 us per op), and the backward pass is
-    the adjoint recursion, with the local derivatives taken in closed form after the loop::
+    The recursion is sequential in t; as T small torch ops per step (plus as many autograd
+    nodes) its per-op overhead would be most of an LTLDoG-S decision, which evaluates the
+    score many times. Here the loop runs in float64 numpy, whose per-op cost is far smaller,
+    and the backward pass is the adjoint recursion, with the local derivatives taken in
+    closed form after the loop::
 
         m_t = smin(a_t, u_{t+1}):  dm_t/da_t = exp((m_t - a_t) / tau),  dm_t/du_{t+1} = 1 - that
         u_t = smax(b_t, m_t):      du_t/db_t = exp((b_t - u_t) / tau),  du_t/dm_t     = 1 - that

@@ -59,9 +59,10 @@ Guide = Callable[[Tensor, int], Tensor]
 # options depend on its own generator only, not on which other starts share the batch.
 Noise = torch.Generator | Sequence[torch.Generator] | None
 
-# The reference deploys zeta = 1 with its own feature scaling; with these features zeta = 1
-# cost 3 points of wall-free Maze2d options and 0.5 keeps >= 98% with +68% pairwise spread
-# (BENCHMARKS.md, Diffusion).
+# The sampler's default zeta. The reference deploys zeta = 1 (``plan --zeta``'s default) with
+# its own feature scaling; with these features 0.5 keeps Maze2d's options nearly as wall-free
+# as unguided sampling while spreading them well apart, and zeta = 1 spreads them further at a
+# visible cost in wall-free paths (BENCHMARKS.md, Diffusion).
 DEFAULT_ZETA = 0.5
 DEFAULT_EPS = 1e-3
 DEFAULT_OFF_LAST = 2
@@ -121,10 +122,10 @@ def diversity_guide(
 def _prefer_native_conv(model: OptionDiffusion, n: int, device: torch.device) -> bool:
     """Whether oneDNN convolutions should be off for a batch of n trajectories.
 
-    oneDNN costs ~0.1 ms per Conv1d call whatever the size (measured on the 2-core CPU
-    machines, one thread), which is most of a decision's latency at M = 4; torch's native
-    convolution is 2x faster there but falls off a cliff above ~8 small-preset samples
-    (BENCHMARKS.md, Diffusion). The rule keeps native for n * width <= 512.
+    oneDNN has a fixed cost per Conv1d call whatever the size, which on a CPU is most of a
+    decision's latency at small M; torch's native convolution is faster for such small
+    batches but much slower for large ones (BENCHMARKS.md, Diffusion). The rule keeps native
+    for n * width <= 512, the crossover on the small preset's shapes.
     """
     width = model.config.dim * max(model.config.dim_mults)
     return device.type == "cpu" and n * width <= 512

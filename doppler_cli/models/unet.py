@@ -1,4 +1,4 @@
-"""Temporal U-Net over trajectories (Diffuser's ``TemporalUnet``, DESIGN §6).
+"""Temporal U-Net over trajectories (Diffuser's ``TemporalUnet``, DESIGN §6.1).
 
 The network maps a noisy trajectory in *channels layout* ``(B, D, H)`` (D = act_dim + obs_dim
 channels, H = horizon steps) and a diffusion step to a trajectory of the same shape (here: the

@@ -5,8 +5,8 @@ the formula each episode still has to satisfy -- into one trajectory per episode
 (``Decision.plans`` (n, H, D), ``[action, obs]`` rows in data units, row 0 at the state). The
 planner (:mod:`.planner`) owns everything else: executing the trajectory (tracking its states,
 or applying its actions), labelling, progressing the formula, replanning, stopping. So a new
-method is one class and one :func:`register` call; the baselines issue adds ``diffuser``,
-``ltldog-s``, ``ltldog-r``, ``q-guidance`` and ``diffusion-policy`` the same way:
+method is one class and one :func:`register` call; the baselines ``diffuser``,
+``ltldog-s``, ``ltldog-r``, ``q-guidance`` and ``diffusion-policy`` are registered the same way:
 
 * an **option method** (:class:`OptionMethod`) proposes M options per state and picks the best
   by the critic (``doppler``: diversity-guided sampling; ``doppler-iid``: i.i.d.;
@@ -22,7 +22,7 @@ models that training reads); ``doppler methods`` lists the methods, the roles th
 the file of each role and its training, which the stage scripts read instead of a copy.
 
 Every batch of decisions is ONE sampler call over all n states x M options and ONE critic call:
-per-call overhead, not arithmetic, dominates CPU sampling (DESIGN §6 CPU budget).
+per-call overhead, not arithmetic, dominates CPU sampling (DESIGN §6.8).
 """
 
 from __future__ import annotations

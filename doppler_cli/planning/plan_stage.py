@@ -30,7 +30,7 @@ from .checks import check_finite, check_propositions, check_seed
 __all__ = ["DEFAULT_STARTS", "PLAN_MODES", "PlanJob", "PlanSettings", "model_paths",
            "plan_tasks", "prepare_plan", "task_stem"]
 
-DEFAULT_STARTS = 10  # DESIGN §7: 10 seeded starts per task
+DEFAULT_STARTS = 10  # DESIGN §7.1: 10 seeded starts per task
 # The plan stage has one mode: options chained on the model's own predicted states (the
 # paper's "planning" column). The closed loop in the simulator is the rollout stage.
 PLAN_MODES = ("planning",)

@@ -1,4 +1,4 @@
-"""The receding-horizon planner (DESIGN §6), batched across many episodes at once.
+"""The receding-horizon planner (DESIGN §6.4), batched across many episodes at once.
 
 At state s with formula φ a method (:mod:`.methods`) returns a trajectory to follow (DOPPLER:
 the critic's best of M diffusion options); the planner executes it step by step, labels each

@@ -1,4 +1,4 @@
-"""Plan records (DESIGN §3 plan stream): one JSON object per (task, start).
+"""Plan records (DESIGN §3.4, the plan stream): one JSON object per (task, start).
 
 Schema ``doppler.plan/1``::
 

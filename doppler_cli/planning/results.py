@@ -1,4 +1,4 @@
-"""Rollout results (DESIGN §3): episodes in the dataset layout, plus the resume store.
+"""Rollout results (DESIGN §3.5): episodes in the dataset layout, plus the resume store.
 
 Arrays (one row per state; an episode of n steps has n + 1 rows, s_0..s_n)::
 
@@ -16,7 +16,7 @@ Arrays (one row per state; an episode of n steps has n + 1 rows, s_0..s_n)::
     meta/score_step                                              (E,) int64 (-1 without)
     data/task_reward (T,) f64    only for envs with a task reward (PushT)
 
-**Score** (DESIGN §5, PushT): an episode's score is the max over its rows s_0..s_n of the
+**Score** (DESIGN §5.4, PushT): an episode's score is the max over its rows s_0..s_n of the
 env's task reward R(s) = clip(coverage / 0.95, 0, 1), coverage = area(goal T ∩ block T) /
 area(goal T) of the block pose in ``data/obs`` (block x, y, angle = columns 2..4; the goal
 pose and threshold are in the ``env_spec`` attr). ``data/task_reward`` holds R of every row

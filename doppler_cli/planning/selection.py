@@ -11,15 +11,15 @@ again (rows 1..replan_every), and progressed / unchanged / regressed compare the
 after which it is satisfied (a formula no finite trace satisfies counts as violated). The
 labels of an option's states are exact (the env's labelling function), while the critic has
 to infer them from the flattened trajectory; on PushT it often ranks a candidate that enters
-no region above one whose path reaches the formula's next region (BENCHMARKS.md, Table II),
-so the robot wanders until the step limit. Under ``true`` (PushT's push phase) or when every
-candidate has the same outcome the rule is the critic's.
+no region above one whose path reaches the formula's next region, so the robot wanders
+until the step limit (docs/experiments/pusht.md, "Why argmax Q fell short"). Under ``true``
+(PushT's push phase) or when every candidate has the same outcome the rule is the critic's.
 
 Why a distance and not "φ changed": on a nested Until such as
 ``~door U (corridor & (~table U seat))`` entering the corridor gives
 ``φ | (~table U seat)`` (one step from the seat), and touching the table from there takes it
-back to φ (two steps); ranking every change as progress had the office rollouts loop
-corridor → table → corridor until they ran out of options. A formula whose progression
+back to φ (two steps); ranking every change as progress lets an office rollout loop
+corridor → table → corridor until it runs out of options. A formula whose progression
 graph is too large to search (:data:`~doppler_cli.ltl.satisfaction_distance.MAX_STATES`)
 falls back to "any change is progress" rather than stopping the run.
 """

@@ -1,6 +1,6 @@
 """Seeded start states per task: the same for every method, every model seed and every run.
 
-DESIGN §7: each LTL task is evaluated from N seeded start states, identical across methods so
+DESIGN §7.1: each LTL task is evaluated from N seeded start states, identical across methods so
 their satisfaction rates compare the planners and not the luck of the draw. A start's random
 stream is keyed by (starts seed, env id, the task's canonical formula, start index) only, never
 by the planner's ``--seed``, the method, the batch size or the position of the task in a file:

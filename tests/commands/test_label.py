@@ -11,8 +11,9 @@ import pytest
 
 from doppler_cli.artifacts import open_dataset, validate, write_dataset
 
-# The DESIGN's region geometry, written out here (not read from the code) so the labels are
-# checked against an independent source. Maze2d: squares (centre, half-width); PushT: circles.
+# The region geometry of DESIGN §5.3 (Maze2d) and §5.4 (PushT), written out here (not read
+# from the code) so the labels are checked against an independent source. Maze2d: squares
+# (centre, half-width); PushT: circles.
 MAZE_MEDIUM = [((1.95, 1.15), 0.25), ((2.65, 3.15), 0.25), ((1.95, 4.45), 0.25),
                ((3.45, 1.95), 0.25), ((4.15, 3.65), 0.25), ((3.65, 4.45), 0.25)]
 MAZE_LARGE = [((3, 2), 0.5), ((2, 4), 0.5), ((2, 6), 0.5), ((6, 6), 0.5), ((5, 7), 0.5),

@@ -1,6 +1,6 @@
 """Maze2d against D4RL's geometry: layouts, walls, resets, state, labels, collector, render.
 
-Expected values are computed here from the D4RL layout strings and the DESIGN's region list,
+Expected values are computed here from the D4RL layout strings and DESIGN §5.3's region list,
 independently of the module's own geometry helpers.
 """
 
@@ -169,7 +169,7 @@ def test_labeler_marks_exactly_the_region_states(env):
     assert want.sum(1).max() == 1  # disjoint, and the sample hits regions
     RegionSpec.from_dict(env.region_spec.to_dict())  # validates disjointness
     if env.layout == "large":
-        # DESIGN's large squares p3 (6, 6) and p4 (5, 7) touch at the corner (5.5, 6.5), which
+        # DESIGN §5.3's large squares p3 (6, 6) and p4 (5, 7) touch at the corner (5.5, 6.5), which
         # lies inside wall cell (6, 7), so no reachable state is labelled twice (touching is
         # allowed by RegionSpec); every other pair is strictly apart.
         for a in range(6):

@@ -487,7 +487,7 @@ def test_render_and_schematic_draw_the_block_at_its_state(start, direction, size
 def test_episode_video_panels_show_the_block_of_each_row():
     """The rollout video (evaluation.videos): in every frame the schematic (left) and the camera
     (right) both draw the block where that row's obs has it, though the env starts elsewhere
-    (the schematic used to be taken once, before any row's state was restored)."""
+    (so the schematic must be taken per row, after that row's state is restored)."""
     from doppler_cli.envs.schematic import world_to_pixel
     from doppler_cli.evaluation.videos import episode_frames, header
 

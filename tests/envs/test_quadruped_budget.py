@@ -82,9 +82,10 @@ def test_collected_option_windows_span_the_room(room):
 
 
 def test_track_follows_a_jittery_plan_like_its_smooth_version():
-    """Diffusion options of a briefly trained model jitter ~0.1 m per step around a smooth
-    path (measured on the reduced run's model); tracking such a plan must follow the smooth
-    path (errors of the order of the jitter, no drift, no blow-up), not chase each sample."""
+    """Diffusion options of a briefly trained model jitter around a smooth path (here ~0.1 m
+    per step, the order a reduced-budget model shows); tracking such a plan must follow the
+    smooth path (errors of the order of the jitter, no drift, no blow-up), not chase each
+    sample."""
     env = QuadrupedEnv("lab")
     rng = np.random.default_rng(7)
     start = np.array([1.5, 3.9, 0.0])

@@ -94,7 +94,7 @@ def test_normalizer_round_trip_and_range():
 
 def test_unet_shapes_params_and_time_features():
     net = TemporalUnet(6, 32, (1, 4, 8))
-    assert 3.6e6 < count_parameters(net) < 3.8e6  # DESIGN's reference size (3.7 M)
+    assert 3.6e6 < count_parameters(net) < 3.8e6  # DESIGN §6.1's reference size (3.7 M)
     small = TemporalUnet(6, 16, (1, 2, 4)).eval()
     x = torch.randn(3, 6, 32)
     t = torch.tensor([0, 5, 15])

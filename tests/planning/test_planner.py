@@ -185,7 +185,7 @@ def test_starts_are_seeded_per_task_not_per_planner_seed(env):
 @pytest.mark.parametrize("env_id, formula", [("pusht", "~p1 U p0"),
                                              ("quadruped-lab", "~table U door")])
 def test_a_start_does_not_depend_on_the_envs_history(env_id, formula):
-    # DESIGN §7: every method, seed and run sees the same starts. PushT draws the block pose
+    # DESIGN §7.1: every method, seed and run sees the same starts. PushT draws the block pose
     # and the quadruped its yaw at reset, so an env whose generator was used differently
     # (another process, another task first) must still give the same start.
     fresh = start_state(make(env_id), formula, 2)

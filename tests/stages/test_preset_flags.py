@@ -123,8 +123,8 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
 
 
 # The stage scripts' own tables: PushT's small preset trains the option model 30k steps
-# (README "PushT: LTL and the push"), Maze2d-medium's and the office's small presets train the
-# critic 12,000 steps (BENCHMARKS.md, Tables I and III); --diffusion-steps / --critic-steps
+# and Maze2d-medium's and the office's small presets train the critic 12,000 steps
+# (BENCHMARKS.md, "Which run chose each setting"); --diffusion-steps / --critic-steps
 # still override them, and the other rooms, mazes and presets keep the subcommand's schedule.
 OWN_TABLES = [
     ("pusht.sh", ["--preset", "small"], "train-diffusion", "30000"),

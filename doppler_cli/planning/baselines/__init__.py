@@ -1,5 +1,5 @@
 """The paper's baselines, each a :class:`~doppler_cli.planning.methods.Method` registered on
-import (DESIGN §6 "Methods"):
+import (DESIGN §6.6):
 
 * :mod:`.diffuser` -- ``diffuser``: one unguided long-horizon plan from the start, open loop.
 * :mod:`.ltldog_s` -- ``ltldog-s``: posterior sampling with a smooth LTL satisfaction score.

@@ -16,9 +16,9 @@ steps (the reference's ``t_stopgrad``), no scaling by the posterior variance
 The regressor is evaluated on the noisy ``x_i`` itself (``sample(..., guide_on="xt")``),
 not on the denoiser's clean estimate ``x0_hat(x_i)`` as the other guides are: it is trained on
 ``x_t ~ q(x_t | x_0)`` precisely so that it needs no backpropagation through the denoiser, and
-fed ``x0_hat`` it would score inputs unlike any it was trained on. (H = 384, one thread: 1.4 s
-per plan, against 2.5 s for 10 steps through the U-Net and 0.12 s unguided.) Scale 0 is
-``sample``'s unguided draw bit for bit (tested).
+fed ``x0_hat`` it would score inputs unlike any it was trained on; it also makes a guided
+plan much cheaper than backpropagating every guided pass through the U-Net (BENCHMARKS.md,
+Planner speed). Scale 0 is ``sample``'s unguided draw bit for bit (tested).
 
 Plans are executed open loop (planned once, tracked to the end, as the paper runs LTLDoG); a
 decision's score is the regressor's satisfaction probability σ(R(plan, 0, φ)) of the plan it
