@@ -131,9 +131,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "tiny": dict(batch_size=32, lr=1e-3, steps=200, n_targets=4, targets="bank",
                  bank_states=128, bank_chunks=4, bank_refresh=50, checkpoint_every=100,
                  log_every=10, hidden=(64, 64), eval_pairs=256, sample_batch=64),
-    # The 2-core CPU default (~15 min on Maze2d-medium): the reference net and M = 16, a bank
-    # of 2048 window end states swept by a 128-state chunk every 200 steps (~94k diffusion
-    # samples over the run, where fresh targets would need 256 x 16 per step).
+    # The 2-core CPU default: the reference net and M = 16, a bank of 2048 window end states
+    # swept by a 128-state chunk every 200 steps, so the run samples a small fraction of the
+    # diffusion options that fresh targets (256 x 16 per step) would need.
     "small": dict(batch_size=256, lr=3e-4, steps=6000, n_targets=16, targets="bank",
                   bank_states=2048, bank_chunks=16, bank_refresh=200, checkpoint_every=1000,
                   log_every=100),

@@ -81,10 +81,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Seconds, for tests: a toy net on 8-step windows.
     "tiny": dict(horizon=8, n_diffusion_steps=8, dim=8, dim_mults=(1, 2), batch_size=32,
                  lr=1e-3, steps=200, ema_decay=0.99, checkpoint_every=100, log_every=10),
-    # The CPU default: k = 31 like the paper with a 0.25 M-parameter net (DESIGN's CPU budget:
-    # ~0.08 s per step of 256 on 2 cores), ~15 minutes on a 2-core machine. lr 2e-3, not the
-    # paper's 2e-4: with 12x fewer steps it reaches the quality 5e-4 reaches in 2x the steps
-    # (BENCHMARKS.md, Diffusion: 99.75% vs 98.6% wall-free options after 10k steps).
+    # The CPU default: k = 31 like the paper with a 0.25 M-parameter net sized for a 2-core
+    # machine (DESIGN §6.8). lr 2e-3, not the paper's 2e-4: with far fewer steps than the
+    # paper's it reaches the option quality a smaller lr needs twice the steps for
+    # (BENCHMARKS.md, Diffusion).
     "small": dict(horizon=32, n_diffusion_steps=16, dim=16, dim_mults=(1, 2, 4),
                   batch_size=256, lr=2e-3, steps=10_000, ema_decay=0.999,
                   checkpoint_every=1000, log_every=100),

@@ -72,9 +72,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "tiny": dict(batch_size=32, lr=1e-3, steps=200, dim=8, dim_mults=(1, 2), hidden=64,
                  checkpoint_every=100, log_every=10, eval_pairs=256),
     # The 2-core CPU default: LTLDoG's encoder shape (four down-sampling levels) at a quarter
-    # of its width. The encoder's convolutions are nearly all of a step's cost (measured for
-    # 128 windows of 384 steps, one thread on a loaded 2-core machine: 1.3 s at dim 16, 0.64 s
-    # at dim 8), so width is what the CPU budget buys. lr and steps are not tuned.
+    # of its width. The encoder's convolutions are nearly all of a step's cost, which halves
+    # with the width, so width is what the CPU budget buys. lr and steps are not tuned.
     "small": dict(batch_size=128, lr=1e-3, steps=3000, dim=8, dim_mults=(1, 2, 4, 8),
                   hidden=256, checkpoint_every=500, log_every=100, eval_pairs=1024),
     # LTLDoG's regressor scale (dim 32, batch 512, lr 2e-4, 125k steps): for a GPU.
