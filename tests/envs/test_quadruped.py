@@ -18,10 +18,10 @@ from doppler_cli.envs.quadruped import (
     ACCEL_LIMIT,
     DT,
     QuadrupedEnv,
-    QuadrupedWaypointCollector,
     make_collector,
     room_grid,
 )
+from doppler_cli.envs.quadruped_collector import QuadrupedWaypointCollector
 from doppler_cli.envs.quadruped_gait import FOOT_RADIUS, NEUTRAL_ANGLES
 from doppler_cli.envs.quadruped_grid import rectangle_overlaps
 from doppler_cli.envs.quadruped_scene import FOOTPRINT_HALF
