@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from doppler_cli.artifacts.task_files import load_tasks
 from doppler_cli.errors import InputError
 
 from .checks import check_finite, check_propositions, check_seed
@@ -90,22 +91,6 @@ def model_paths(models_dir: str | os.PathLike[str], method: str) -> list[Path]:
 
     return [Path(models_dir) / MODEL_ROLES[r].filename for r in get_method(method).requires
             if r in MODEL_ROLES]
-
-
-def _load_tasks(path: str, props: Sequence[str]) -> list[Any]:
-    """A task file's formulas (``-``: stdin); InputError ``file:line:col: ...``."""
-    from doppler_cli.ltl import LTLSyntaxError, read_tasks
-
-    try:
-        return read_tasks(path, props)
-    except LTLSyntaxError as e:
-        raise InputError(e.message, path=e.path or path, line=e.line, col=e.col) from e
-    except FileNotFoundError as e:
-        raise InputError("no such task file", path=path) from e
-    except IsADirectoryError as e:
-        raise InputError("is a directory, not a task file", path=path) from e
-    except OSError as e:
-        raise InputError(f"cannot read task file ({e.strerror})", path=path) from e
 
 
 @dataclass
@@ -191,7 +176,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
         props = env.region_spec.propositions
         tasks_by_file = []
         for path in files:
-            tasks = _load_tasks(path, props)  # a proposition the env lacks -> file:line:col
+            tasks = load_tasks(path, props)  # a proposition the env lacks -> file:line:col
             tasks_by_file.append((path, tasks[:s.tasks] if s.tasks else tasks))
         dev = resolve_device(s.device).type
         meth = get_method(s.method)
