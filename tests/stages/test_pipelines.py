@@ -69,11 +69,10 @@ def test_every_domain_makes_its_artifacts(smoke):
             plans = (seed / "plans-doppler.jsonl").read_text().splitlines()
             records = [json.loads(x) for x in plans[1:]]
             assert all(p["method"] == "doppler" and p["env"] == env_id for p in records)
-            # PushT's and the office's option methods choose by the options' own labels first
-            # (METHOD_PLAN_FLAGS); Maze2d and the lab keep argmax Q
+            # The row named doppler is Algorithm 1 in every domain: argmax Q over the options
+            # (the progress rule is the labelled doppler+progress variant, its own stream)
             select = {p["settings"].get("select", "critic") for p in records}
-            by_progress = env_id in ("pusht", "quadruped-office")
-            assert select == ({"progress"} if by_progress else {"critic"}), env_id
+            assert select == {"critic"}, env_id
             # the quadruped draws DOPPLER's options with half the diversity guidance
             zeta = {p["settings"]["zeta"] for p in records}
             assert zeta == ({0.5} if domain == "quadruped" else {1.0}), env_id
