@@ -55,8 +55,10 @@ def log(message: str, *, style: str | None = None) -> None:
     err_console().print(message, style=style, markup=False, soft_wrap=True)
 
 
-def progress(*extra_columns: object) -> Progress:
-    """A rich progress bar on stderr, disabled when stderr is not a terminal (logs, CI)."""
+def progress(*extra_columns: object, redirect_stdout: bool = True) -> Progress:
+    """A rich progress bar on stderr, disabled when stderr is not a terminal (logs, CI).
+    ``redirect_stdout=False`` leaves stdout alone for stages that write data there while the
+    bar is live (rich would otherwise route it to the stderr console)."""
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -67,4 +69,5 @@ def progress(*extra_columns: object) -> Progress:
         console=err_console(),
         disable=not sys.stderr.isatty(),
         transient=False,
+        redirect_stdout=redirect_stdout,
     )

@@ -37,27 +37,12 @@ class EpisodeProgress:
     stream, read as it comes): the count and rate without a bar or ETA."""
 
     def __init__(self, name: str, total: int | None) -> None:
-        import sys
+        from rich.progress import TextColumn
 
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from doppler_cli.console import progress
 
-        from doppler_cli.console import err_console
-
-        # console.progress()'s bar, but stdout left alone: plan and rollout write their data
-        # there while the bar is live (rich would otherwise route it to the stderr console).
-        self.bar = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("satisfied {task.fields[satisfied]}"),
-            TextColumn("{task.fields[rate]} ep/s"), TimeElapsedColumn(), TimeRemainingColumn(),
-            console=err_console(), disable=not sys.stderr.isatty(), transient=False,
-            redirect_stdout=False)
+        self.bar = progress(TextColumn("satisfied {task.fields[satisfied]}"),
+                            TextColumn("{task.fields[rate]} ep/s"), redirect_stdout=False)
         self.name, self.total = name, total
         self.done = self.satisfied = 0
         self.started = 0.0

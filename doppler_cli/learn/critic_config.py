@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from doppler_cli.errors import InputError
 
-from .schedules import LR_SCHEDULES
+from .schedules import check_lr_schedule, lr_schedule_setting
 from .settings import check_holdout, check_lr, resolve, setting
 
 if TYPE_CHECKING:
@@ -46,10 +46,7 @@ class CriticTrainConfig:
                                 "steps; 0 never.", minimum=0)
     checkpoint_every: int = setting("Save the training state every N steps.", minimum=1)
     log_every: int = setting("Write a metrics record every N steps.", minimum=1)
-    lr_schedule: str = setting(
-        "Learning-rate schedule: constant (the rate at every step) or cosine (from the rate "
-        "down to 0 over --steps; for runs with fewer steps).", kind="choice",
-        choices=LR_SCHEDULES, default="constant")
+    lr_schedule: str = lr_schedule_setting()
     gamma: float = setting("Discount per step.", kind="float", default=0.997)
     tau: float = setting("Polyak rate of the target networks.", kind="float", default=0.005)
     target_every: int = setting("Update the target networks every N steps.", default=2,
@@ -158,9 +155,7 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
         raise InputError(f"--targets must be one of {', '.join(TARGET_MODES)}, got "
                          f"'{cfg.targets}'")
     check_lr(cfg.lr)
-    if cfg.lr_schedule not in LR_SCHEDULES:
-        raise InputError(f"--lr-schedule must be one of {', '.join(LR_SCHEDULES)}, got "
-                         f"'{cfg.lr_schedule}'")
+    check_lr_schedule(cfg.lr_schedule)
     if not 0.0 < cfg.gamma <= 1.0:
         raise InputError(f"--gamma must be in (0, 1], got {cfg.gamma}")
     if not 0.0 < cfg.tau <= 1.0:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from doppler_cli.errors import InputError
 
-from .schedules import LR_SCHEDULES
+from .schedules import check_lr_schedule, lr_schedule_setting
 from .settings import check_lr, resolve, setting
 
 if TYPE_CHECKING:
@@ -39,10 +39,7 @@ class TrainConfig:
     ema_decay: float = setting("EMA decay per step.", kind="float")
     checkpoint_every: int = setting("Save the training state every N steps.", minimum=1)
     log_every: int = setting("Write a metrics record every N steps.", minimum=1)
-    lr_schedule: str = setting(
-        "Learning-rate schedule: constant (the rate at every step) or cosine (from the rate "
-        "down to 0 over --steps; for runs with fewer steps).", kind="choice",
-        choices=LR_SCHEDULES, default="constant")
+    lr_schedule: str = lr_schedule_setting()
     kernel_size: int = setting("Temporal conv kernel.", default=5, minimum=1)
     inpaint: str = setting("What of the start state is inpainted: the full obs or only its "
                            "position.", kind="choice", choices=("obs", "position"),
@@ -100,9 +97,7 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None) -> T
     """The preset's values with the non-None ``overrides`` applied; InputError when invalid."""
     cfg: TrainConfig = resolve(TrainConfig, PRESETS, preset, overrides)
     check_lr(cfg.lr)
-    if cfg.lr_schedule not in LR_SCHEDULES:
-        raise InputError(f"--lr-schedule must be one of {', '.join(LR_SCHEDULES)}, got "
-                         f"'{cfg.lr_schedule}'")
+    check_lr_schedule(cfg.lr_schedule)
     if not 0.0 <= cfg.ema_decay < 1.0:
         raise InputError(f"--ema-decay must be in [0, 1), got {cfg.ema_decay}")
     if cfg.kernel_size % 2 == 0:

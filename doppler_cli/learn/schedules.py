@@ -7,8 +7,9 @@ would.
   end, no warm-up): the schedule that lets a run with fewer steps end at a small rate, where
   a constant rate stops wherever the last step left the weights.
 
-Torch-free (the settings modules import :data:`LR_SCHEDULES`); ``apply_schedule`` takes any
-optimizer with ``param_groups``.
+Torch-free (the config modules declare their ``lr_schedule`` field with
+:func:`lr_schedule_setting` and check it with :func:`check_lr_schedule`); ``apply_schedule``
+takes any optimizer with ``param_groups``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,26 @@ import math
 from typing import Any
 
 LR_SCHEDULES = ("constant", "cosine")
+
+
+def lr_schedule_setting() -> Any:
+    """The ``lr_schedule`` field of a trainer's config (``--lr-schedule``), the same in every
+    trainer that has one."""
+    from .settings import setting
+
+    return setting(
+        "Learning-rate schedule: constant (the rate at every step) or cosine (from the rate "
+        "down to 0 over --steps; for runs with fewer steps).", kind="choice",
+        choices=LR_SCHEDULES, default="constant")
+
+
+def check_lr_schedule(schedule: str) -> None:
+    """InputError unless ``schedule`` is one of :data:`LR_SCHEDULES`."""
+    from doppler_cli.errors import InputError
+
+    if schedule not in LR_SCHEDULES:
+        raise InputError(f"--lr-schedule must be one of {', '.join(LR_SCHEDULES)}, got "
+                         f"'{schedule}'")
 
 
 def lr_at(schedule: str, lr: float, step: int, steps: int) -> float:
