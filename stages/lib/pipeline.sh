@@ -123,6 +123,10 @@ Flags (each overrides the preset's value):
   --collect-steps N           steps of non-expert data to collect
   --diffusion-steps N         training steps of the diffusion models (options, plan, policy)
   --critic-steps N            training steps of the option critic
+  --lr-schedule constant|cosine
+                              learning-rate schedule of the diffusion models and the critic
+                              (default: the trainers' constant); cosine decays the rate to 0
+                              over the steps, for runs shortened with the two flags above
   --video N                   mp4 of the first N episodes of each rollout (default 2)
   --jobs N                    rollouts run in parallel (default 2, one thread each)
   --threads N                 torch threads of the training stages (default 1: on a shared
@@ -178,6 +182,8 @@ pl_role_flags() {
   elif [[ $role != regressor ]]; then
     [[ -z "$2" ]] || steps=(--steps "$2")
   fi
+  # The regressor has no schedule flag; every other trainer takes --lr-schedule.
+  [[ -z "${lr_schedule:-}" || $role == regressor ]] || steps+=(--lr-schedule "$lr_schedule")
   read -ra extra <<< "$(pl_value "$table")"
   case "$role" in
     plan) PL_FLAGS=("${steps[@]}" "${extra[@]}") ;;
@@ -232,7 +238,7 @@ pl_preset_table() {
 pl_parse_flags() {
   preset=small env="$PIPELINE_DEFAULT_ENV" seeds="0" out="" starts="" tasks="" methods=""
   collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
-  force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}"
+  lr_schedule="" force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}"
   pl_dry="" pl_report=1 pl_results_list="" pl_data_only=0
   while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -246,7 +252,8 @@ pl_parse_flags() {
     local flag=$1
     case "$flag" in
       --preset|--out|--env|--seeds|--starts|--tasks|--methods|--collect-steps|\
-      --diffusion-steps|--critic-steps|--video|--jobs|--threads|--splits|--results-list) ;;
+      --diffusion-steps|--critic-steps|--lr-schedule|--video|--jobs|--threads|--splits|\
+      --results-list) ;;
       --control-noise) [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] ||
         pl_usage_error "--control-noise is not a flag of ${PIPELINE_NAME}" ;;
       *) pl_usage_error "unknown argument '$flag'" ;;
@@ -264,6 +271,7 @@ pl_parse_flags() {
       --collect-steps) collect_steps=$value ;;
       --diffusion-steps) diffusion_steps=$value ;;
       --critic-steps) critic_steps=$value ;;
+      --lr-schedule) lr_schedule=$value ;;
       --video) video=$value ;;
       --jobs) jobs=$value ;;
       --threads) threads=$value ;;
@@ -283,6 +291,9 @@ pl_parse_flags() {
     [[ -z "$v" ]] || { pl_is_uint "$v" && (( v >= 1 )); } ||
       pl_usage_error "--${name//_/-} must be a positive integer, got '$v'"
   done
+  case "$lr_schedule" in ""|constant|cosine) ;; *)
+    pl_usage_error "--lr-schedule must be constant or cosine, got '$lr_schedule'" ;;
+  esac
   pl_is_uint "$video" || pl_usage_error "--video must be an integer >= 0, got '$video'"
   for name in jobs threads; do
     { pl_is_uint "${!name}" && (( ${!name} >= 1 )); } ||

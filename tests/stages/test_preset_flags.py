@@ -89,6 +89,16 @@ def test_the_steps_flags_override_the_tables(tmp_path):
     assert last_value(critic, "--steps") == "500"
 
 
+def test_the_lr_schedule_reaches_both_trainers_only_when_asked(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    diffusion, critic = run_stage(tmp_path / "a")
+    assert "--lr-schedule" not in diffusion and "--lr-schedule" not in critic
+    diffusion, critic = run_stage(tmp_path / "b", "--lr-schedule", "cosine")
+    assert last_value(diffusion, "--lr-schedule") == "cosine"
+    assert last_value(critic, "--lr-schedule") == "cosine"
+
+
 def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
     """train.sbatch for one seed (no SLURM: the array index given by hand) on a root whose
     quadruped.sh is the wrapper: a table's --steps is a default that DIFFUSION_STEPS /
