@@ -3,6 +3,7 @@
 * :mod:`.syntax` -- hash-consed formulas, simplifying constructors, ``parse`` and the
   canonical printer (``str(f)``; ``parse(str(f)) is f``).
 * :mod:`.progression` -- ``progress`` (memoized), ``verdict``, the paper's rewards.
+* :mod:`.anchored` -- ``anchored_verdict``, LTLDoG's evaluator (nested operators from step 0).
 * :mod:`.normalform` -- the CNF progression keeps its results in (finite closures).
 * :mod:`.samplers` -- LTL2Action's templates (``until``, ``eventually``, ``avoid``),
   enumeration, splits, and the paper's Maze2d task set.
@@ -12,6 +13,7 @@
 * :mod:`.taskfile` -- reading and writing task files.
 """
 
+from .anchored import anchored_verdict
 from .closure import ASSIGNMENT_MODES, SCHEMA, Closure, assignments_for, build_closure
 from .graph import (
     EDGE_TYPES,
@@ -92,6 +94,7 @@ __all__ = [
     "TaskSplit",
     "Until",
     "Verdict",
+    "anchored_verdict",
     "assignments_for",
     "ast_height",
     "batch_graphs",
