@@ -15,8 +15,12 @@ columns :data:`COLUMNS`:
 and after them :data:`EXTRA_COLUMNS`, so the file alone regenerates ``summary.json``
 (``doppler report --episodes``): ``score`` (PushT's episode score, empty where undefined),
 ``limit_verdict`` (the verdict at the env's D4RL episode limit), ``replans`` and
-``perturbations`` (rollout rows; empty on plan rows) and ``settings`` (the group's planner
-settings as JSON: ζ, M, the option rule, ...).
+``perturbations`` (rollout rows; empty on plan rows), ``settings`` (the group's planner
+settings as JSON: ζ, M, the option rule, ...) and ``dtl_verdict`` (``satisfied`` / ``violated``
+by LTLDoG's anchored DTL judge, :func:`doppler_cli.ltl.anchored_verdict`, on the episode's
+executed label trace; empty where the trace is not at hand: plan rows, whose imagined labels
+the rollout results do not keep, and files written before the column, which read back with it
+empty).
 
 Rows are sorted by every column before ``mode``, so two reports over the same episodes give
 the same bytes whatever order their inputs came in.
@@ -33,12 +37,13 @@ from typing import Any
 
 from .metrics import Group
 
-__all__ = ["COLUMNS", "EXTRA_COLUMNS", "episode_rows", "read_episodes", "satisfaction_table",
-           "write_episodes"]
+__all__ = ["COLUMNS", "EXTRA_COLUMNS", "dtl_rates", "episode_rows", "read_episodes",
+           "satisfaction_table", "write_episodes"]
 
 COLUMNS = ("env", "method", "label", "condition", "seed", "split", "task", "formula", "start",
            "mode", "verdict", "steps")
-EXTRA_COLUMNS = ("score", "limit_verdict", "replans", "perturbations", "settings")
+EXTRA_COLUMNS = ("score", "limit_verdict", "replans", "perturbations", "settings",
+                 "dtl_verdict")
 
 
 def _num(meta: Mapping[str, Any], name: str, i: int) -> str:
@@ -53,6 +58,12 @@ def _verdict(verdict: str, end: str) -> str:
     if verdict == "satisfied":
         return "satisfied"
     return "violated" if end == "false" else "open"
+
+
+def _dtl(rs: Any, i: int) -> str:
+    """Episode ``i``'s anchored DTL verdict, empty for results that cannot give one."""
+    verdicts = getattr(rs, "dtl_verdicts", None)
+    return verdicts()[i] if verdicts is not None else ""
 
 
 def episode_rows(groups: Iterable[Group]) -> list[dict[str, Any]]:
@@ -76,13 +87,15 @@ def episode_rows(groups: Iterable[Group]) -> list[dict[str, Any]]:
                              "score": _num(m, "plan_score", i),
                              "limit_verdict": str(m.get("plan_verdict_limit",
                                                         m["plan_verdict"])[i]),
-                             "replans": "", "perturbations": "", "settings": settings})
+                             "replans": "", "perturbations": "", "settings": settings,
+                             "dtl_verdict": ""})
             rows.append({**base, "mode": "rollout",
                          "verdict": _verdict(str(m["verdict"][i]), str(m["end"][i])),
                          "steps": int(m["steps"][i]), "score": _num(m, "score", i),
                          "limit_verdict": str(m.get("verdict_limit", m["verdict"])[i]),
                          "replans": _num(m, "replans", i),
-                         "perturbations": _num(m, "perturbations", i), "settings": settings})
+                         "perturbations": _num(m, "perturbations", i), "settings": settings,
+                         "dtl_verdict": _dtl(rs, i)})
     rows.sort(key=lambda r: tuple(r[c] for c in COLUMNS))
     return rows
 
@@ -150,3 +163,33 @@ def satisfaction_table(rows: Iterable[Mapping[str, Any]]
             r["task"], []).append((int(r["start"]), float(r["verdict"] == "satisfied")))
     return {k: {s: {t: [v for _, v in sorted(vals)] for t, vals in tasks.items()}
                 for s, tasks in seeds.items()} for k, seeds in table.items()}
+
+
+GroupKey = tuple[str, str, str, str]
+
+
+def dtl_rates(rows: Iterable[Mapping[str, Any]]
+              ) -> dict[GroupKey, dict[str, dict[int, dict[str, float | None]]]]:
+    """``(env, method, settings JSON, condition) -> split -> seed -> {plan_sat, roll_sat}``:
+    the satisfaction rate (%) by the anchored DTL judge over the rows of that mode that have
+    a ``dtl_verdict`` (None where none has); groups and pools with no such row are left out.
+    The settings are JSON with sorted keys, as :func:`.metrics.group_metrics` keys groups."""
+    import json
+
+    counts: dict[GroupKey, dict[str, dict[int, dict[str, list[int]]]]] = {}
+    for r in rows:
+        v = r.get("dtl_verdict") or ""
+        if not v:
+            continue
+        key = (r["env"], r["method"], json.dumps(json.loads(r.get("settings") or "{}"),
+                                                 sort_keys=True), r["condition"])
+        name = "plan_sat" if r["mode"] == "plan" else "roll_sat"
+        c = counts.setdefault(key, {}).setdefault(r["split"], {}).setdefault(
+            int(r["seed"]), {"plan_sat": [0, 0], "roll_sat": [0, 0]})[name]
+        c[0] += v == "satisfied"
+        c[1] += 1
+    return {key: {split: {seed: {name: (100.0 * (ok / n) if n else None)
+                                 for name, (ok, n) in per.items()}
+                          for seed, per in sorted(seeds.items())}
+                  for split, seeds in splits.items()}
+            for key, splits in counts.items()}

@@ -22,6 +22,12 @@ Per split and seed, for planning (``plan``) and rollout (``roll``):
 
 Across seeds each metric is reported as mean and sample std (ddof = 1; None for one seed), with
 the number of seeds; a metric undefined for a seed (no satisfied episode: no steps) is left out.
+
+A second judge (:data:`DTL_METRICS`, kept apart from :data:`METRICS` so the default figures and
+their keys stay as they are): ``plan_sat`` / ``roll_sat`` as judged by LTLDoG's evaluator
+(:func:`doppler_cli.ltl.anchored_verdict`) on each episode's executed label trace
+(:meth:`ResultSet.dtl_verdicts`), over the episodes that have one; ``Group.dtl`` holds them per
+split and seed, the report fills it from the episode rows (``episodes.dtl_rates``).
 """
 
 from __future__ import annotations
@@ -38,12 +44,14 @@ import numpy as np
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
 
-__all__ = ["METRICS", "Group", "ResultSet", "aggregate", "condition_of", "group_metrics",
-           "load_results", "method_label", "paper_comparable"]
+__all__ = ["DTL_METRICS", "METRICS", "Group", "ResultSet", "aggregate", "condition_of",
+           "group_metrics", "load_results", "method_label", "paper_comparable"]
 
 METRICS = ("plan_sat", "plan_fail", "plan_steps", "plan_sat_limit", "roll_sat", "roll_fail",
            "roll_steps", "roll_sat_limit", "replans", "perturbations", "plan_score",
            "roll_score")
+# Satisfaction by LTLDoG's anchored DTL judge (module docstring).
+DTL_METRICS = ("plan_sat", "roll_sat")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
 # --option-select).
@@ -109,6 +117,7 @@ class ResultSet:
     meta: dict[str, np.ndarray]
     content_hashes: list[str]
     _arrays: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    _dtl: list[str] | None = field(default=None, repr=False)
 
     @property
     def env_id(self) -> str:
@@ -161,6 +170,52 @@ class ResultSet:
         if "data/sim_state" in a:
             ep["sim_state"] = a["data/sim_state"][lo:hi]
         return ep
+
+    def dtl_verdicts(self) -> list[str]:
+        """Per episode, LTLDoG's anchored verdict (``satisfied`` / ``violated``) of its formula
+        on the label trace it executed (rows s_0..s_n of ``data/labels``, the trace the exact
+        verdict was judged on); ``""`` for every episode of results without proposition
+        names. Computed once, reading only the labels."""
+        if self._dtl is None:
+            self._dtl = _dtl_verdicts(self)
+        return self._dtl
+
+
+def _dtl_verdicts(rs: ResultSet) -> list[str]:
+    from doppler_cli.artifacts import open_dataset
+    from doppler_cli.ltl import anchored_verdict, parse
+
+    names = rs.attrs.get("propositions")
+    formulas = [str(f) for f in rs.meta["formula"]]
+    if not names:
+        return [""] * len(formulas)
+    traces: list[list[frozenset[str]]] = []
+    for part in rs.parts:
+        with open_dataset(part) as ds:
+            labels = np.asarray(ds["data/labels"])
+            ends = np.asarray(ds["meta/episode_ends"], np.int64)
+        if labels.ndim != 2 or labels.shape[1] != len(names):
+            raise InputError(f"data/labels has {labels.shape[-1]} columns for {len(names)} "
+                             "propositions", path=str(part))
+        # One set per distinct label row (regions are few; rows are many).
+        rows, codes = np.unique(labels != 0, axis=0, return_inverse=True)
+        sets = [frozenset(n for n, v in zip(names, row, strict=True) if v) for row in rows]
+        codes = codes.reshape(-1)
+        lo = 0
+        for hi in ends.tolist():
+            traces.append([sets[c] for c in codes[lo:hi].tolist()])
+            lo = hi
+    if len(traces) != len(formulas):
+        raise InputError(f"{len(traces)} episodes of labels for {len(formulas)} episodes",
+                         path=rs.path)
+    parsed: dict[str, Any] = {}
+    out = []
+    for text, trace in zip(formulas, traces, strict=True):
+        f = parsed.get(text)
+        if f is None:
+            f = parsed[text] = parse(text)
+        out.append("satisfied" if anchored_verdict(f, trace) else "violated")
+    return out
 
 
 def load_results(paths: Iterable[str | os.PathLike[str]]) -> list[ResultSet]:
@@ -216,6 +271,8 @@ class Group:
     per_seed: dict[str, dict[int, dict[str, float | None]]]
     episodes: dict[str, dict[int, int]]
     sources: list[tuple[ResultSet, int]]  # (results, episode index) of every counted episode
+    # split -> seed -> DTL_METRICS -> value: the anchored DTL judge's rates (empty: not judged)
+    dtl: dict[str, dict[int, dict[str, float | None]]] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -224,6 +281,10 @@ class Group:
     def summary(self, split: str) -> dict[str, dict[str, float | int | None]]:
         """metric -> {mean, std, seeds} over the seeds of ``split``."""
         return aggregate(self.per_seed.get(split, {}))
+
+    def dtl_summary(self, split: str) -> dict[str, dict[str, float | int | None]]:
+        """:data:`DTL_METRICS` -> {mean, std, seeds} over the seeds of ``split``."""
+        return aggregate(self.dtl.get(split, {}), DTL_METRICS)
 
 
 def _pct(mask: np.ndarray) -> float | None:
@@ -262,12 +323,12 @@ def seed_metrics(meta: Mapping[str, np.ndarray]) -> dict[str, float | None]:
     }
 
 
-def aggregate(per_seed: Mapping[int, Mapping[str, float | None]]
-              ) -> dict[str, dict[str, float | int | None]]:
-    """Mean and sample std (ddof = 1; None for one seed) over seeds of every metric (undefined
-    values left out)."""
+def aggregate(per_seed: Mapping[int, Mapping[str, float | None]],
+              names: Sequence[str] = METRICS) -> dict[str, dict[str, float | int | None]]:
+    """Mean and sample std (ddof = 1; None for one seed) over seeds of every metric of
+    ``names`` (undefined values left out)."""
     out: dict[str, dict[str, float | int | None]] = {}
-    for name in METRICS:
+    for name in names:
         vals = [v[name] for v in per_seed.values() if v.get(name) is not None]
         if vals:
             arr = np.asarray(vals, dtype=np.float64)

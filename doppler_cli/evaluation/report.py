@@ -18,6 +18,14 @@ Tables (rows: env x method x condition; columns per task split, train and test f
    rows env x method (x task set), columns "LTL" = nominal rollout satisfaction (%) and
    "Perturbation" = the ``--perturb`` rollout's; ``paper=True`` adds the paper's pair.
 
+Right after table 1, only when some episode has an anchored DTL verdict (``episodes.csv``'s
+``dtl_verdict``), the **DTL judge** table: per split the rollout satisfaction rate (%) by
+LTLDoG's evaluator (:func:`doppler_cli.ltl.anchored_verdict`, nested temporal operators read
+from step 0) beside table 1's exact LTLf rate (and planning by it where plan rows were
+judged). It is the judge LTLDoG's published figures were made with, so the baselines' rows can
+be read against them; ``summary.json`` has its numbers under ``dtl_judge``. Without DTL
+verdicts (an older episodes file) the report is what it was.
+
 The paper's numbers (:data:`PAPER`) are transcribed from its Tables I-IV: PushT's
 satisfaction (a closed-loop figure) is ``roll_sat`` and its score ``roll_score``; the
 quadruped's "LTL" and "Perturbation" columns are ``roll_sat`` of the nominal and perturbed
@@ -222,6 +230,50 @@ def quadruped_table(groups: Sequence[Group], *, paper: bool = False) -> Table | 
                  "Table III layout", cols, rows, lead=3)
 
 
+DTL_TITLE = ("Satisfaction rate (%) - DTL judge (LTLDoG's evaluator, nested operators "
+             "read from step 0) beside exact LTLf")
+
+
+def _has_dtl(groups: Sequence[Group]) -> bool:
+    return any(g.dtl for g in groups)
+
+
+def dtl_table(groups: Sequence[Group], splits: Sequence[str]) -> Table | None:
+    """Table I's satisfaction by the anchored DTL judge beside the exact (LTLf) rollout rate,
+    per split; planning columns only when some plan row was judged (None when no episode
+    was)."""
+    if not _has_dtl(groups):
+        return None
+    names = [_SPLIT_NAME.get(s, s) for s in splits]
+    plan = any(v.get("plan_sat") is not None for g in groups for seeds in g.dtl.values()
+               for v in seeds.values())
+    cols = ["Env", "Method", "Condition"]
+    for n in names:
+        cols += ([f"{n} plan DTL"] if plan else []) + [f"{n} rollout LTLf",
+                                                       f"{n} rollout DTL"]
+    rows = []
+    for g in groups:
+        row = [g.env_id, g.label, g.condition]
+        for split in splits:
+            d = g.dtl_summary(split)
+            row += ([fmt(d["plan_sat"])] if plan else []) + [fmt(g.summary(split)["roll_sat"]),
+                                                             fmt(d["roll_sat"])]
+        rows.append(row)
+    return Table(DTL_TITLE, cols, rows)
+
+
+def attach_dtl(groups: Sequence[Group], rows: Sequence[Mapping[str, Any]]) -> None:
+    """Fill each group's ``dtl`` rates from the episode rows' ``dtl_verdict``."""
+    import json
+
+    from .episodes import dtl_rates
+
+    rates = dtl_rates(rows)
+    for g in groups:
+        g.dtl = rates.get((g.env_id, g.method, json.dumps(g.settings, sort_keys=True),
+                           g.condition), {})
+
+
 def build_report(groups: Sequence[Group], *, paper: bool = False) -> Report:
     """The three tables of the module docstring."""
     splits = _splits(groups)
@@ -267,7 +319,11 @@ def build_report(groups: Sequence[Group], *, paper: bool = False) -> Report:
         t1.rows.append(row1)
         t2.rows.append(row2)
         t3.rows.append(row3)
-    tables = [t1, t2, t3]
+    tables = [t1]
+    dtl = dtl_table(groups, splits)
+    if dtl is not None:
+        tables.append(dtl)
+    tables += [t2, t3]
     for extra in (pusht_table(groups, paper=paper), quadruped_table(groups, paper=paper)):
         if extra is not None:
             tables.append(extra)
@@ -312,7 +368,7 @@ def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
             "paper": {split: {k: list(v) for k, v in d.items()} for split, d in
                       paper_numbers(g.env_id, g.method, g.condition).items()},
         })
-    return {
+    body: dict[str, Any] = {
         "schema": REPORT_SCHEMA,
         "groups": groups,
         # The printed tables cell for cell (Tables I/IV layouts, and II / III when present).
@@ -322,6 +378,25 @@ def summary(report: Report, results: Sequence[ResultSet]) -> dict[str, Any]:
                     "content_hashes": r.content_hashes, "env": r.env_id, "method": r.method,
                     "condition": r.condition, "episodes": int(len(r.meta["task"]))}
                    for r in results],
+    }
+    if _has_dtl(report.groups):
+        body["dtl_judge"] = dtl_summary(report)
+    return body
+
+
+def dtl_summary(report: Report) -> dict[str, Any]:
+    """summary.json's ``dtl_judge``: per group, the anchored DTL judge's per-seed rates and
+    their mean ± std (the same keys as ``groups``' ``plan_sat`` / ``roll_sat``)."""
+    return {
+        "judge": "LTLDoG's DTL evaluator (doppler_cli.ltl.anchored_verdict): nested temporal "
+                 "operators read from step 0, on each episode's executed label trace",
+        "groups": [{"env": g.env_id, "method": g.method, "label": g.label,
+                    "settings": g.settings, "condition": g.condition,
+                    "splits": {split: {"per_seed": {str(k): v for k, v in
+                                                    sorted(g.dtl[split].items())},
+                                       "mean_std": g.dtl_summary(split)}
+                               for split in report.splits if split in g.dtl}}
+                   for g in report.groups if g.dtl],
     }
 
 
@@ -334,7 +409,11 @@ def notes(report: Report) -> str:
             "sat@limit = satisfied within the env's D4RL episode limit."
             + (" PushT score = mean over episodes of the episode's max "
                "clip(coverage / 0.95, 0, 1), rollout." if any(
-                   g.env_id in PUSHT_ENVS for g in report.groups) else ""))
+                   g.env_id in PUSHT_ENVS for g in report.groups) else "")
+            + (" DTL = the satisfaction LTLDoG's evaluator judges on the same executed "
+               "label traces (nested temporal operators read from step 0, as in LTLDoG's "
+               "published figures); every other figure is exact LTLf." if _has_dtl(
+                   report.groups) else ""))
 
 
 def _ci(cell: Mapping[str, Any] | None, digits: int = 1) -> str:
@@ -395,6 +474,7 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
     else:
         groups = group_metrics(results)
         rows = episode_rows(groups)
+    attach_dtl(groups, rows)
     evidence = evidence_rows(rows, paper_numbers, method_label)
     report = build_report(groups, paper=paper)
     report.tables.append(evidence_table(evidence))
