@@ -19,6 +19,7 @@ from doppler_cli.commands._planning import EpisodeProgress, device_options
 from doppler_cli.commands._tasks import resolve_task_file
 from doppler_cli.console import log
 from doppler_cli.errors import InputError
+from doppler_cli.planning.baselines.diffuser import OPEN_LOOP_STEPS
 from doppler_cli.planning.methods import method_names
 from doppler_cli.planning.plan_stage import DEFAULT_STARTS, PLAN_MODES
 
@@ -98,6 +99,14 @@ def _quiet_stdout() -> None:
                    "progressed (fewer labelled steps left to satisfy it), unchanged, "
                    "regressed (more), violated -- then by Q). Recorded in the plan "
                    "records, so rollout uses it too.")
+@click.option("--open-loop-steps", type=click.Choice(list(OPEN_LOOP_STEPS)), default="plan",
+              show_default=True,
+              help="How long an open-loop baseline (diffuser, ltldog-s, ltldog-r) executes its "
+                   "one plan in the simulator: plan (until its rows run out) or limit (the "
+                   "LTLDoG / Diffuser reference's protocol: tracked for the env's episode "
+                   "limit, holding the last waypoint at rest after the plan's end; the "
+                   "formula is judged on everything executed). Planning mode judges the plan "
+                   "as sampled either way. Recorded in the plan records, so rollout uses it.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -123,7 +132,7 @@ def _quiet_stdout() -> None:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
-                 option_select: str, replan_every: int | None,
+                 option_select: str, open_loop_steps: str, replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -151,6 +160,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     settings = PlanSettings(
         method=method, mode=mode, starts=starts, starts_seed=starts_seed, tasks=n_tasks,
         split=split, m=m, zeta=zeta, critic_value=critic_value, option_select=option_select,
+        open_loop_steps=open_loop_steps,
         replan_every=replan_every, max_options=max_options, max_steps=max_steps,
         episode_limit=episode_limit, batch=batch, seed=state().resolve_seed(seed),
         device=device)

@@ -51,6 +51,7 @@ class PlanSettings:
     zeta: float = 1.0
     critic_value: str = "q1"
     option_select: str = "critic"
+    open_loop_steps: str = "plan"
     replan_every: int | None = None
     max_options: int | None = None
     max_steps: int | None = None
@@ -161,6 +162,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
     from doppler_cli.envs.registry import make
     from doppler_cli.runtime import resolve_device
 
+    from .baselines.diffuser import open_loop_steps_setting
     from .methods import OptionMethod, get_method, load_models
     from .planner import EpisodeSpec, PlannerConfig
     from .records import split_of
@@ -204,6 +206,8 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings["value"] = s.critic_value
         if s.option_select != "critic":  # likewise absent = critic
             method_settings["select"] = s.option_select
+        # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
+        method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
 
         specs: list[EpisodeSpec] = []
         meta: dict[str, tuple[str, int]] = {}

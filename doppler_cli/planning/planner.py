@@ -14,7 +14,11 @@ choose among them by the candidates' own imagined labels instead (:mod:`.selecti
 An open-loop method (``Method.open_loop``: Diffuser, LTLDoG) decides once per episode: its
 plan is executed row by row to its end, where the episode stops and is judged, and it is NOT
 replaced after a perturbation (the tracking controller heads back to the plan's next state
-from wherever the robot was carried): plan once, as the paper runs these baselines.
+from wherever the robot was carried): plan once, as the paper runs these baselines. With the
+setting ``open_loop_steps = "limit"`` (``plan --open-loop-steps limit``, the LTLDoG / Diffuser
+reference's execution) a rollout does not stop at the plan's end: the controller holds the
+last waypoint (:func:`hold_target`) until the env's episode limit, and the episode is judged
+on everything executed; planning mode still judges the plan as sampled.
 
 Two worlds, one loop:
 
@@ -53,6 +57,7 @@ import torch
 from doppler_cli.envs.base import Env
 from doppler_cli.ltl import Formula, assignments_for, progress, verdict
 
+from .baselines.diffuser import OPEN_LOOP_STEPS
 from .methods import Decision, Method, Models
 from .perturb import PerturbConfig, PerturbEvent, perturb, perturb_rng, schedule
 from .selection import SELECTIONS, select_by_progress
@@ -63,6 +68,7 @@ __all__ = [
     "EpisodeSpec",
     "PlannerConfig",
     "end_state",
+    "hold_target",
     "run_chunk",
     "run_episodes",
 ]
@@ -71,6 +77,8 @@ MODES = ("planning", "rollout")
 DEFAULT_MAX_OPTIONS = 50  # Env.option_budget's default; the paper states no limit
 _NOISE_TAG = 0xC0DE
 _SAMPLING_TAG = 0x5A3D
+# Obs names (``Env.spec()["obs"]``) that are velocities: zero in the held last waypoint.
+VELOCITY_NAMES = ("vx", "vy", "yaw_rate")
 
 
 @dataclass(frozen=True)
@@ -179,6 +187,23 @@ def end_state(formula: Formula) -> str:
     return {"satisfied": "true", "violated": "false"}.get(v, "open")
 
 
+def velocity_dims(env: Env) -> tuple[int, ...]:
+    """The obs dims of ``env`` that are velocities (by the names of ``env.spec()["obs"]``:
+    maze2d's vx, vy; the quadruped's vx, vy, yaw_rate; PushT's obs has none)."""
+    names = env.spec().get("obs") or []
+    return tuple(j for j, name in enumerate(names) if name in VELOCITY_NAMES)
+
+
+def hold_target(last_row: np.ndarray, act_dim: int, vel_dims: Sequence[int]) -> np.ndarray:
+    """The plan row the controller tracks after an open-loop plan's end: its last row with the
+    obs velocities zeroed (the last planned position at rest: Diffuser's and LTLDoG's maze2d
+    scripts set ``next_waypoint[2:] = 0``) and the action zeroed."""
+    row = np.array(last_row, dtype=np.float64, copy=True)
+    row[:act_dim] = 0.0
+    row[[act_dim + j for j in vel_dims]] = 0.0
+    return row
+
+
 def _stops(phi: Formula, obs: np.ndarray, env: Env) -> bool:
     """Whether an episode ends at ``phi`` in ``obs``: at ``false``; at ``true`` unless the env's
     task also wants a manipulation finished (an env with ``task_reward``, PushT: the episode
@@ -278,6 +303,13 @@ def run_chunk(
     select = str(specs[0].settings.get("select", "critic"))
     if select not in SELECTIONS:
         raise ValueError(f"option selection must be one of {SELECTIONS}, got {select!r}")
+    steps_of_plan = str(specs[0].settings.get("open_loop_steps", "plan"))
+    if steps_of_plan not in OPEN_LOOP_STEPS:
+        raise ValueError(f"open_loop_steps must be one of {OPEN_LOOP_STEPS}, got "
+                         f"{steps_of_plan!r}")
+    # the reference's execution: hold the last waypoint until the episode limit (rollout only)
+    hold = rollout and method.open_loop and steps_of_plan == "limit"
+    vel_dims = velocity_dims(label_env) if hold else ()
 
     live: list[_Live] = []
     starts = []
@@ -336,15 +368,18 @@ def run_chunk(
                     ep.plan = None  # replan at once from where the robot now is
             else:
                 assert ep.plan is not None
-                if ep.cursor + 1 >= len(ep.plan):
+                past = ep.cursor + 1 >= len(ep.plan)
+                if past and not hold:
                     # An open-loop plan is used up (option plans never get here: since <= k).
                     ep.done = True
                     continue
-                nxt = ep.plan[ep.cursor + 1]
+                nxt = hold_target(ep.plan[-1], act_dim, vel_dims) if past \
+                    else ep.plan[ep.cursor + 1]
                 if rollout:
                     env = envs[i]
                     if method.execution == "actions":
-                        action = np.asarray(ep.plan[ep.cursor, :act_dim], np.float64)
+                        action = nxt[:act_dim] if past \
+                            else np.asarray(ep.plan[ep.cursor, :act_dim], np.float64)
                     else:
                         action = np.asarray(env.track(ep.obs, nxt[act_dim:]), np.float64)
                     if noise > 0:
@@ -375,7 +410,8 @@ def run_chunk(
             ep.phi = progress(ep.phi, sigma(lab))
             if t == config.episode_limit:
                 ep.phi_limit = ep.phi
-            if _stops(ep.phi, ep.obs, label_env) or t >= config.max_steps:
+            if _stops(ep.phi, ep.obs, label_env) or t >= config.max_steps \
+                    or (hold and t >= config.episode_limit):
                 ep.done = True
     return [_finish(ep, act_dim, config.episode_limit) for ep in live]
 

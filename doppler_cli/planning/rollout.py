@@ -7,6 +7,11 @@ starts on the first chunk while the planner still writes the rest. Finished chun
 a :class:`~.results.ChunkStore`, so an interrupted run (SIGTERM/SIGINT: it stops after the
 chunk in progress) continues with ``--resume`` and gives the same results as an uninterrupted
 one. The results are written atomically at the end (:mod:`.results`).
+
+The record's settings travel to the planner unchanged, so a setting of how the plan stage's
+episodes are executed is the rollout's too: ``open_loop_steps = "limit"`` (``plan
+--open-loop-steps limit``) has the open-loop baselines track their one plan for the env's
+episode limit, holding the last waypoint (:mod:`.planner`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from typing import Any
 from doppler_cli.errors import DopplerError, InputError
 from doppler_cli.runtime import StopSignals
 
+from .baselines.diffuser import open_loop_steps_setting
 from .methods import Method, Models, get_method, load_models
 from .perturb import PerturbConfig
 from .planner import (
@@ -92,6 +98,11 @@ def setup_from_record(record: PlanRecord, *, models_dir: str | None, device: str
                       control_noise: float, episode_limit: int) -> RolloutSetup:
     """Load the record's models (hash-checked) and resolve its planner settings."""
     method = get_method(record.method)
+    steps_of_plan = record.settings.get("open_loop_steps", "plan")
+    try:
+        open_loop_steps_setting(method, str(steps_of_plan))
+    except InputError as exc:
+        raise InputError(f"settings of the plan record: {exc}") from None
     missing = [r for r in method.requires if r not in record.models]
     if missing:
         raise InputError(f"plan record names no {', '.join(missing)} model (method "

@@ -7,6 +7,16 @@ the option model is), with no guidance, so it ignores the LTL task; the planner 
 it to its end with the env's tracking controller (``open_loop = True``: no replanning, not
 even after a perturbation) and judges the formula on what was reached.
 
+How long the one plan is executed is the setting ``open_loop_steps`` (``plan
+--open-loop-steps``, :data:`OPEN_LOOP_STEPS`): ``plan`` (the default, absent from the
+records) stops the episode when the plan's rows run out; ``limit`` is the execution of the
+LTLDoG / Diffuser reference scripts (clear-nus/ltldog ``maze2d/scripts/test_maze2d.py``): in
+the simulator the plan is tracked for the env's D4RL episode limit (600 steps on
+Maze2d-medium, 800 on large), and after its last row the controller's target is the last
+planned position at rest (:func:`doppler_cli.planning.planner.hold_target`), so the formula is
+judged on everything the robot did in those steps. Planning mode (no simulator) judges the
+plan as sampled either way, as the reference's planning figure does.
+
 :class:`LongHorizonMethod` is the shared part of the open-loop baselines (``ltldog-s`` adds a
 guide). torch is imported only when a method runs: the CLI lists method names at startup.
 """
@@ -18,6 +28,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from doppler_cli.errors import InputError
 from doppler_cli.ltl import Formula
 from doppler_cli.planning.methods import Decision, Method, Models, register
 
@@ -26,7 +37,28 @@ if TYPE_CHECKING:
 
     from doppler_cli.models.sampling import Noise
 
-__all__ = ["DiffuserMethod", "LongHorizonMethod"]
+__all__ = ["OPEN_LOOP_STEPS", "DiffuserMethod", "LongHorizonMethod", "open_loop_steps_setting"]
+
+# How long an open-loop method's one plan is executed (module docstring): to the plan's end
+# (the default) or, in the simulator, for the env's episode limit, holding the last waypoint.
+OPEN_LOOP_STEPS = ("plan", "limit")
+
+
+def open_loop_steps_setting(method: Method, value: str) -> dict[str, Any]:
+    """The settings entry of ``--open-loop-steps value`` for ``method``: ``{}`` for the
+    default ``plan`` (records stay as they were), ``{"open_loop_steps": value}`` otherwise;
+    InputError for an unknown value or a method that replans (only an open-loop method has
+    one plan to hold)."""
+    if value not in OPEN_LOOP_STEPS:
+        raise InputError(f"--open-loop-steps must be one of {', '.join(OPEN_LOOP_STEPS)}, "
+                         f"got {value!r}")
+    if value == "plan":
+        return {}
+    if not method.open_loop:
+        raise InputError(f"--open-loop-steps {value}: method '{method.name}' replans; only "
+                         "the open-loop methods (diffuser, ltldog-s, ltldog-r) execute one "
+                         "plan per episode")
+    return {"open_loop_steps": value}
 
 
 class LongHorizonMethod(Method):
