@@ -21,7 +21,12 @@ from doppler_cli.console import log
 from doppler_cli.errors import InputError
 from doppler_cli.planning.baselines.diffuser import OPEN_LOOP_STEPS
 from doppler_cli.planning.methods import method_names
-from doppler_cli.planning.plan_stage import DEFAULT_STARTS, PLAN_MODES
+from doppler_cli.planning.plan_stage import (
+    DEFAULT_PRECISION,
+    DEFAULT_STARTS,
+    PLAN_MODES,
+    PRECISIONS,
+)
 
 
 def _task_files(ltl_files: tuple[str, ...]) -> list[str]:
@@ -107,6 +112,16 @@ def _quiet_stdout() -> None:
                    "limit, holding the last waypoint at rest after the plan's end; the "
                    "formula is judged on everything executed). Planning mode judges the plan "
                    "as sampled either way. Recorded in the plan records, so rollout uses it.")
+@click.option("--precision", type=click.Choice(list(PRECISIONS)), default=DEFAULT_PRECISION,
+              show_default=True,
+              help="Floating-point precision of the diffusion model's denoiser calls while "
+                   "sampling: float32 (the exact path) or bfloat16 (torch.autocast on the "
+                   "device; the sample, noise, schedule, guidance objective and critic stay "
+                   "float32). bfloat16 CHANGES THE FLOATING-POINT RESULTS (options, and so "
+                   "verdicts): a run with it is a variant whose satisfaction must be validated "
+                   "against float32 before it stands in for it. Recorded in the plan records, "
+                   "so rollout replans with it too. On a CPU it is faster only for large "
+                   "batches and slower for one decision (docs/experiments/speed.md).")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -132,7 +147,8 @@ def _quiet_stdout() -> None:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
-                 option_select: str, open_loop_steps: str, replan_every: int | None,
+                 option_select: str, open_loop_steps: str, precision: str,
+                 replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -163,7 +179,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
         open_loop_steps=open_loop_steps,
         replan_every=replan_every, max_options=max_options, max_steps=max_steps,
         episode_limit=episode_limit, batch=batch, seed=state().resolve_seed(seed),
-        device=device)
+        device=device, precision=precision)
     settings.check()
     set_threads(threads)
     job = prepare_plan(files, env_id, models_dir, settings)

@@ -41,11 +41,20 @@ than where the paths go. The guard: cosine features are normalized with a floor 
 (an option that does not move has a finite gradient), ``eps I`` keeps ``L + eps I`` positive
 definite so the log-determinant is finite (``L`` is a Gram matrix, PSD), a non-finite gradient
 is zeroed, and ``max_grad_norm`` optionally clips each sample's step.
+
+Precision: the denoiser runs in float32 unless a block sets another with :func:`precision`
+(``plan --precision``). ``bfloat16`` runs every denoiser call under ``torch.autocast`` of the
+model's device (convolutions and linear layers in bfloat16, the rest as autocast decides) and
+returns its estimate as float32: the sample, the noise, the schedule arithmetic, the guide's
+objective (the log-determinant, the critic) and the update stay float32. It changes the
+floating-point results (more for guided samples, whose gradient goes through the denoiser), so
+a run with it is a variant to be validated, never the default.
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import math
 from collections.abc import Callable, Iterator, Sequence
 
@@ -67,6 +76,54 @@ DEFAULT_ZETA = 0.5
 DEFAULT_EPS = 1e-3
 DEFAULT_OFF_LAST = 2
 _NORM_FLOOR = 1e-3
+
+# Denoiser precisions (``plan --precision``): float32 is the exact path; a run with another is
+# a variant (module docstring, Precision).
+PRECISIONS = ("float32", "bfloat16")
+DEFAULT_PRECISION = "float32"
+_PRECISION: contextvars.ContextVar[str] = contextvars.ContextVar(
+    "sampling_precision", default=DEFAULT_PRECISION)
+
+
+def check_precision(name: str) -> str:
+    """``name`` if it is one of :data:`PRECISIONS`, else ValueError naming them."""
+    if name not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    return name
+
+
+@contextlib.contextmanager
+def precision(name: str) -> Iterator[None]:
+    """The denoiser precision of every sampler call in the block (restored after it)."""
+    token = _PRECISION.set(check_precision(name))
+    try:
+        yield
+    finally:
+        _PRECISION.reset(token)
+
+
+def current_precision() -> str:
+    """The precision :func:`sample` runs its denoiser in here (float32 outside any block)."""
+    return _PRECISION.get()
+
+
+Denoiser = Callable[..., Tensor]
+
+
+def _denoiser(model: OptionDiffusion, name: str) -> Denoiser:
+    """``predict_x0`` of ``model`` in precision ``name``: the model's own method for float32
+    (the exact path); otherwise under autocast, its estimate returned as float32."""
+    if name == DEFAULT_PRECISION:
+        return model.predict_x0
+    dtype = {"bfloat16": torch.bfloat16}[check_precision(name)]
+    device_type = model.mask.device.type
+
+    def predict_x0(x_t: Tensor, cond: Tensor, feats: list[Tensor] | None = None) -> Tensor:
+        with torch.autocast(device_type, dtype=dtype):
+            x0 = model.predict_x0(x_t, cond, feats=feats)
+        return x0.float()
+
+    return predict_x0
 
 
 def zeta_schedule(
@@ -255,6 +312,7 @@ def sample(
     coef1, coef2, std = model.coef1, model.coef2, model.std
 
     native = _prefer_native_conv(model, n, device)
+    predict_x0 = _denoiser(model, current_precision())
     with torch.inference_mode(not guided), torch.no_grad(), _onednn(not native), \
             frozen(*((model,) if guided else ())):
         cond = model.start_condition(start_obs.to(device=device, dtype=torch.float32))
@@ -268,14 +326,14 @@ def sample(
             z = zetas[i]
             known, cached = cached, None
             if z == 0.0:
-                x0 = known if known is not None else model.predict_x0(x, cond, feats=feats[i])
+                x0 = known if known is not None else predict_x0(x, cond, feats=feats[i])
                 grad = None
             elif ps_steps:
                 # LTLDoG-S (its n_step_ps_p_sample): an unguided reverse step; then the samples
                 # whose estimate at x_{i-1} is not above ps_threshold get zeta_i * grad_{x_i}
                 # (computed once) added, up to K times, each stopping once it is above.
                 assert guide is not None
-                x0 = known if known is not None else model.predict_x0(x, cond, feats=feats[i])
+                x0 = known if known is not None else predict_x0(x, cond, feats=feats[i])
                 if callback is not None:
                     callback(i, x, x0)
                 if i == 0:
@@ -285,18 +343,18 @@ def sample(
                 nxt = model.inpaint(nxt, cond)
                 # judged at step i-1, where x_{i-1} is denoised next (the reference reuses
                 # step i's time embedding for this check)
-                est = model.predict_x0(nxt, cond, feats=feats[i - 1])
+                est = predict_x0(nxt, cond, feats=feats[i - 1])
                 need = _per_sample(guide(_view(est, b, m), i - 1), b, m) <= ps_threshold
                 if bool(need.any()):
                     x_req = x.detach().requires_grad_(True)
                     with torch.enable_grad():
-                        e0 = model.predict_x0(x_req, cond, feats=feats[i])
+                        e0 = predict_x0(x_req, cond, feats=feats[i])
                         (g,) = torch.autograd.grad(guide(_view(e0, b, m), i).sum(), x_req)
                     step = z * _clean_grad(g, max_grad_norm)
                     for _ in range(ps_steps):
                         nxt = torch.where(need.view(n, 1, 1), model.inpaint(nxt + step, cond),
                                           nxt)
-                        est = model.predict_x0(nxt, cond, feats=feats[i - 1])
+                        est = predict_x0(nxt, cond, feats=feats[i - 1])
                         y = _per_sample(guide(_view(est, b, m), i - 1), b, m)
                         need = need & (y <= ps_threshold)
                         if not bool(need.any()):
@@ -312,17 +370,17 @@ def sample(
                     x_req = x.detach().requires_grad_(True)
                     with torch.enable_grad():
                         judged = (x_req if guide_on == "xt"
-                                  else model.predict_x0(x_req, cond, feats=feats[i]))
+                                  else predict_x0(x_req, cond, feats=feats[i]))
                         objective = guide(_view(judged, b, m), i)
                         (g,) = torch.autograd.grad(objective.sum(), x_req)
                     g = _clean_grad(g, max_grad_norm)
                     x = model.inpaint(x.detach() + z * g, cond)
-                x0 = model.predict_x0(x, cond, feats=feats[i])
+                x0 = predict_x0(x, cond, feats=feats[i])
                 grad = None
             else:
                 x_req = x.detach().requires_grad_(True)
                 with torch.enable_grad():
-                    x0 = model.predict_x0(x_req, cond, feats=feats[i])
+                    x0 = predict_x0(x_req, cond, feats=feats[i])
                     assert guide is not None
                     view = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
                     objective = guide(view, i)

@@ -28,13 +28,18 @@ from doppler_cli.errors import InputError
 
 from .checks import check_finite, check_propositions, check_seed
 
-__all__ = ["DEFAULT_STARTS", "PLAN_MODES", "PlanJob", "PlanSettings", "model_paths",
-           "plan_tasks", "prepare_plan", "task_stem"]
+__all__ = ["DEFAULT_PRECISION", "DEFAULT_STARTS", "PLAN_MODES", "PRECISIONS", "PlanJob",
+           "PlanSettings", "model_paths", "plan_tasks", "prepare_plan", "task_stem"]
 
 DEFAULT_STARTS = 10  # DESIGN §7.1: 10 seeded starts per task
 # The plan stage has one mode: options chained on the model's own predicted states (the
 # paper's "planning" column). The closed loop in the simulator is the rollout stage.
 PLAN_MODES = ("planning",)
+# The sampler's denoiser precisions (plan --precision), as models.sampling.PRECISIONS names
+# them (repeated here so the CLI's choices need no torch import): float32 is the exact path,
+# bfloat16 a floating-point variant to be validated.
+PRECISIONS = ("float32", "bfloat16")
+DEFAULT_PRECISION = "float32"
 
 
 @dataclass(frozen=True)
@@ -59,6 +64,7 @@ class PlanSettings:
     batch: int = 64
     seed: int = 0
     device: str = "cpu"
+    precision: str = DEFAULT_PRECISION
 
     def check(self) -> None:
         """The numbers a flag may take (InputError naming the flag)."""
@@ -67,6 +73,9 @@ class PlanSettings:
                              "(`doppler rollout` runs the closed loop)")
         check_finite("--zeta", self.zeta, low=0.0)  # a diversity weight: 0 = none
         check_seed("--seed", self.seed)
+        if self.precision not in PRECISIONS:
+            raise InputError(f"--precision {self.precision}: expected one of "
+                             f"{', '.join(PRECISIONS)}")
         check_seed("--starts-seed", self.starts_seed)
         for name, value in (("--starts", self.starts), ("--samples", self.m),
                             ("--batch", self.batch), ("--tasks", self.tasks),
@@ -206,6 +215,8 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings["value"] = s.critic_value
         if s.option_select != "critic":  # likewise absent = critic
             method_settings["select"] = s.option_select
+        if s.precision != DEFAULT_PRECISION:  # likewise absent = float32 (the exact path)
+            method_settings["precision"] = s.precision
         # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
         method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
 

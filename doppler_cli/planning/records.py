@@ -10,7 +10,8 @@ Schema ``doppler.plan/1``::
     env            env id
     start          the start's sim state (full precision: rollout starts exactly there)
     seed           the planner's seed
-    method         method name; settings: its settings (m, zeta, ...)
+    method         method name; settings: its settings (m, zeta, ...; precision when not
+                   float32: plan --precision, which rollout replans with)
     planner        replan_every, max_steps, max_options, episode_limit, batch
     models         {role: {"path", "content_hash"}} (rollout refuses other models)
     mode           "planning"
@@ -157,6 +158,13 @@ def parse_record(rec: Mapping[str, Any], *, where: str, line: int,
     for name in ("seed", "start_index"):
         if not isinstance(rec[name], int) or isinstance(rec[name], bool) or rec[name] < 0:
             raise fail(f"{name}: expected an integer >= 0")
+    settings = rec.get("settings") or {}
+    if isinstance(settings, dict) and "precision" in settings:
+        from .plan_stage import PRECISIONS
+
+        if settings["precision"] not in PRECISIONS:
+            raise fail(f"settings.precision: expected one of {', '.join(PRECISIONS)}, got "
+                       f"{settings['precision']!r}")
     steps = rec.get("steps")
     return PlanRecord(
         task=str(rec["task"]), split=str(rec.get("split", "all")), formula=formula,
