@@ -47,17 +47,20 @@ def train_regressor_command(
     the CLOSURE; the label is the exact finite-trace verdict of φ on the window's labels
     (rows 1..H-1, judged with LTLf semantics when still open). The window is noised with the
     plan model's own DDPM schedule at a random step; the loss is BCE, on batches balanced
-    between satisfied and violated pairs. Writes OUTPUT atomically (with the plan model's
-    content hash, so `plan --method ltldog-r` refuses another plan model) and prints one JSON
-    summary line; beside it <stem>.train.pt (for --resume; SIGTERM/SIGINT save it and exit
-    128+signal) and <stem>.metrics.jsonl.
+    between satisfied and violated pairs. --target value regresses instead (MSE) the window's
+    continuous satisfaction value tanh(rho), rho the smooth robustness of its positions over
+    the regions the dataset was labelled with (LTLDoG-R as its reference trains it; recorded
+    in the checkpoint, and ltldog-r guides by it accordingly). Writes OUTPUT atomically (with
+    the plan model's content hash, so `plan --method ltldog-r` refuses another plan model) and
+    prints one JSON summary line; beside it <stem>.train.pt (for --resume; SIGTERM/SIGINT save
+    it and exit 128+signal) and <stem>.metrics.jsonl.
     """
     from doppler_cli.artifacts import check_not_input
     from doppler_cli.learn.data import load_closure, load_labelled_data
     from doppler_cli.learn.regressor_config import resolve_config
     from doppler_cli.learn.run import print_summary
     from doppler_cli.learn.settings import parse_overrides
-    from doppler_cli.learn.train_regressor import train
+    from doppler_cli.learn.train_regressor import dataset_regions, train
     from doppler_cli.models.checkpoint import load_diffusion
 
     config = resolve_config(preset, parse_overrides(RegressorTrainConfig, settings))
@@ -69,10 +72,12 @@ def train_regressor_command(
                             act_dim=data.base.act_dim)
     inputs = {"dataset_hash": data.base.content_hash, "closure_hash": closure_hash,
               "plan_hash": loaded.content_hash}
+    regions = dataset_regions(dataset) if config.target == "value" else None
     summary = train(
         data, closure, loaded.model, config, output, plan_hash=loaded.content_hash,
         inputs=inputs, input_paths=[*data.base.paths, closure_path, plan_path],
         seed=state().resolve_seed(seed), device=device, resume=resume, force=force,
         argv=["doppler", *sys.argv[1:]], closure_path=closure_path, threads=threads,
+        regions=regions,
     )
     print_summary(summary)

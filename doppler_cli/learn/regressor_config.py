@@ -7,6 +7,7 @@ Torch-free, so the command's options are built without importing the trainer.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -19,7 +20,12 @@ if TYPE_CHECKING:
     from doppler_cli.models.diffusion import OptionDiffusion
     from doppler_cli.models.regressor import RegressorConfig
 
-__all__ = ["PRESETS", "RegressorTrainConfig", "resolve_config"]
+__all__ = ["PRESETS", "TARGETS", "RegressorTrainConfig", "resolve_config"]
+
+# What the regressor learns (models.regressor.TARGETS, mirrored here without torch):
+# ``classifier`` -- BCE on the exact verdict (the default); ``value`` -- MSE on the smooth
+# satisfaction value (tanh of models.ltl_score's robustness), as LTLDoG's reference trains it.
+TARGETS = ("classifier", "value")
 
 
 @dataclass(frozen=True)
@@ -48,10 +54,23 @@ class RegressorTrainConfig:
     kernel_size: int = setting("Temporal conv kernel.", default=5, cli=False)
     holdout: float = setting("Fraction of episodes held out for the accuracy metrics.",
                              kind="float", default=0.05)
+    target: str = setting(
+        "What R learns: classifier (BCE on the exact finite-trace verdict; guided by "
+        "grad log sigma(R)) or value (MSE on the continuous satisfaction value tanh(rho), rho "
+        "the smooth robustness of the window's positions, as LTLDoG's reference; guided by "
+        "grad R, stopping once R > 0). Recorded in the checkpoint; ltldog-r picks its guide "
+        "from it.", kind="choice", choices=TARGETS, default="classifier")
+    value_scale: float = setting(
+        "--target value: the value is tanh(rho / VALUE_SCALE), rho in region sizes (a region's "
+        "half-width or radius); 4 is one Maze2d-medium cell, so the value still grades windows "
+        "a few cells from a region instead of saturating at -1.", kind="float", default=4.0)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["dim_mults"] = list(self.dim_mults)
+        if self.target == "classifier":
+            del d["target"]  # absent by default: configs of earlier runs stay as they were
+            del d["value_scale"]  # the classifier has no value
         return d
 
     def model_config(self, plan: OptionDiffusion, propositions: Sequence[str]
@@ -64,7 +83,7 @@ class RegressorTrainConfig:
                                propositions=tuple(propositions), dim=self.dim,
                                dim_mults=self.dim_mults, kernel_size=self.kernel_size,
                                hidden=self.hidden, gnn_hidden=self.gnn_hidden,
-                               gnn_layers=self.gnn_layers)
+                               gnn_layers=self.gnn_layers, target=self.target)
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -89,6 +108,8 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
                                         "regressor training")
     check_lr(cfg.lr)
     check_holdout(cfg.holdout)
+    if not (cfg.value_scale > 0 and math.isfinite(cfg.value_scale)):
+        raise InputError(f"--value-scale must be a positive number, got {cfg.value_scale}")
     if cfg.dim % 8:
         raise InputError(f"--dim must be a multiple of 8 (GroupNorm groups), got {cfg.dim}")
     return cfg

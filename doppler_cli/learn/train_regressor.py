@@ -18,6 +18,26 @@ One step, for a batch of B (window, formula) pairs:
    trained and sampled (so R sees what the sampler's ``x_t`` looks like);
 5. BCE with logits on the label, one Adam step.
 
+``--target value`` (LTLDoG-R as its reference trains it: a regression of the continuous DTL
+value with MSE) keeps steps 1-4 (the exact verdict still balances the batch and scores the
+accuracy metrics) and regresses R on the window's continuous satisfaction value instead,
+with MSE::
+
+    v = tanh(rho(φ, positions of window rows 1..H-1) / value_scale)
+
+``rho`` the smooth robustness of :class:`~doppler_cli.models.ltl_score.LTLScore` (region
+margins in units of the region's size, log-sum-exp at its default temperature) over the
+regions the dataset was labelled with. Why tanh and not rho itself: rho is unbounded (a
+window far from every region has margins of many region sizes, and a subformula decided at
+the trace's end is +-``BIG``), so MSE on it would be dominated by a few far or degenerate
+windows; tanh bounds the target to (-1, 1) and keeps its sign, the verdict wherever the margins
+are clear of 0, which is what the guide's stopping rule reads (R > 0: satisfied). The
+reference regresses its DTL value unsquashed, in normalized position units, where it is
+bounded by the map's extent; ``value_scale`` (default 4 region sizes, one Maze2d-medium cell)
+keeps the squashed value graded over a few cells so the regressor's gradient still points
+somewhere far from a region. The checkpoint's config records ``target: value``; the classifier's
+checkpoints, states and metrics are as they were (no ``target`` key).
+
 Label convention (the planner's, ``learn.transitions``): a pair (s, φ) means "φ has already
 been progressed by L(s)", so the plan's row 0 (the current state) is not labelled again and
 the verdict is over the labels of rows 1..H-1 -- what the planner will progress φ on when it
@@ -44,9 +64,11 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from doppler_cli.console import log
+from doppler_cli.envs.regions import RegionSpec
 from doppler_cli.errors import InputError
-from doppler_cli.ltl import Closure, verdict
+from doppler_cli.ltl import Closure, Formula, verdict
 from doppler_cli.models.diffusion import OptionDiffusion
+from doppler_cli.models.ltl_score import LTLScore
 from doppler_cli.models.normalizer import LimitsNormalizer
 from doppler_cli.models.regressor import (
     RegressorConfig,
@@ -67,20 +89,25 @@ from .windows import masked_window_starts, transitions
 __all__ = [
     "LABEL_DEFINITION",
     "PRESETS",
+    "VALUE_DEFINITION",
     "RegressorTrainConfig",
     "balanced_pick",
+    "dataset_regions",
     "evaluate",
     "final_satisfied",
     "noisy",
     "resolve_config",
     "train",
     "window_labels",
+    "window_values",
 ]
 
 TRAIN_FORMAT = "doppler.regressor-train/1"
 _TAG_STEP, _TAG_EVAL = 10, 11
 LABEL_DEFINITION = ("verdict(phi progressed on the labels of window rows 1..H-1, final=True) "
                     "== satisfied (learn.train_regressor)")
+VALUE_DEFINITION = ("tanh(LTLScore(phi, positions of window rows 1..H-1) / value_scale), the "
+                    "smooth robustness over the dataset's regions (learn.train_regressor)")
 
 
 # -- labels -------------------------------------------------------------------------------------
@@ -107,6 +134,46 @@ def window_labels(closure: Closure, assign: np.ndarray, starts: np.ndarray,
     return ok[out.next_formula]
 
 
+def window_values(score: LTLScore, xy: Tensor, formulas: Sequence[Formula],
+                  starts: np.ndarray, horizon: int, scale: float) -> Tensor:
+    """(N,) the continuous satisfaction value ``tanh(rho / scale)`` of the window of
+    ``horizon`` rows from ``starts[n]`` for ``formulas[n]``: ``rho`` the smooth robustness
+    (``score``) of the positions ``xy`` (T, 2) of rows ``start + 1 .. start + horizon - 1``
+    (the label convention of the module docstring)."""
+    rows = torch.as_tensor(np.asarray(starts, dtype=np.int64))[:, None] + torch.arange(
+        1, horizon)
+    with torch.no_grad():
+        return torch.tanh(score(list(formulas), xy[rows]) / scale)
+
+
+def dataset_regions(path: str | os.PathLike[str]) -> RegionSpec | None:
+    """The region spec a dataset was labelled with (its ``regions`` attr, ``doppler
+    label``; of the first part for a shard directory), None when it has none."""
+    from doppler_cli.artifacts import open_dataset
+    from doppler_cli.envs.labeling import dataset_parts
+
+    with open_dataset(dataset_parts(path)[0]) as ds:
+        raw = ds.attrs.get("regions")
+    return RegionSpec.from_dict(raw, source=str(path)) if isinstance(raw, dict) else None
+
+
+def _score_regions(data: LabelledData, regions: RegionSpec | None) -> RegionSpec:
+    """The regions the value target is scored over: the labelling's, else the env spec's,
+    else the env's own."""
+    if regions is not None:
+        return regions
+    raw = data.base.env_spec.get("regions") if isinstance(data.base.env_spec, dict) else None
+    if isinstance(raw, dict):
+        return RegionSpec.from_dict(raw, source=data.base.paths[0])
+    from doppler_cli.envs.registry import make
+
+    env = make(data.base.env_id)
+    try:
+        return env.region_spec
+    finally:
+        env.close()
+
+
 def balanced_pick(labels: np.ndarray, batch: int, gen: torch.Generator) -> np.ndarray:
     """Indices of ``batch`` candidates, half positive and half negative (with replacement);
     the first ``batch`` when one class is missing."""
@@ -128,6 +195,7 @@ class _Pairs:
     formulas: Tensor
     labels: Tensor
     noise: Tensor
+    values: Tensor | None = None  # the value target's v of each pair (None: a classifier)
 
 
 def noisy(plan: OptionDiffusion, x0: Tensor, t: Tensor, noise: Tensor) -> Tensor:
@@ -139,7 +207,8 @@ def noisy(plan: OptionDiffusion, x0: Tensor, t: Tensor, noise: Tensor) -> Tensor
 @torch.no_grad()
 def evaluate(model: SatisfactionRegressor, plan: OptionDiffusion, graphs: Any, pairs: _Pairs
              ) -> dict[str, float]:
-    """Held-out accuracy of sign(R) at t = 0 (almost clean) and t = T/2."""
+    """Held-out accuracy of sign(R) at t = 0 (almost clean) and t = T/2 (and, for a value
+    regressor, the mean squared error against the pairs' values)."""
     was = model.training
     model.eval()
     out: dict[str, float] = {}
@@ -150,6 +219,8 @@ def evaluate(model: SatisfactionRegressor, plan: OptionDiffusion, graphs: Any, p
             t = torch.full((n,), step, dtype=torch.long, device=pairs.x0.device)
             logit = model.logits(noisy(plan, pairs.x0, t, pairs.noise), t, emb)
             out[f"eval_acc_{name}"] = float(((logit > 0) == pairs.labels).float().mean())
+            if pairs.values is not None:
+                out[f"eval_mse_{name}"] = float(F.mse_loss(logit, pairs.values))
     finally:
         model.train(was)
     return out
@@ -178,8 +249,19 @@ class RegressorTrainer(Trainer):
     def __init__(self, data: LabelledData, closure: Closure, plan: OptionDiffusion,
                  config: RegressorTrainConfig, *, plan_hash: str | None,
                  env_spec: Mapping[str, Any] | None, inputs: Mapping[str, Any] | None,
-                 seed: int, closure_path: str) -> None:
+                 seed: int, closure_path: str, regions: RegionSpec | None = None) -> None:
         self.data, self.closure, self.plan, self.config = data, closure, plan, config
+        self.value = config.target == "value"
+        if self.value:
+            self.loss_name = "MSE loss"
+            spec = _score_regions(data, regions)
+            self.score = LTLScore(spec)
+            missing = [p for p in closure.propositions if p not in spec.propositions]
+            if missing:
+                raise InputError(f"--target value: proposition(s) {', '.join(missing)} have "
+                                 f"no region to score (regions: {', '.join(spec.propositions)})",
+                                 path=data.base.paths[0])
+            self.xy = torch.as_tensor(data.obs[:, list(spec.position_dims)], dtype=torch.float32)
         self.plan_hash, self.env_spec = plan_hash, env_spec
         self.horizon = horizon = plan.config.horizon
         dataset_path = data.base.paths[0]
@@ -243,11 +325,19 @@ class RegressorTrainer(Trainer):
                                  key_generator(seed, _TAG_EVAL, 2))
             x0 = self.windows(w[pick])
             noise = torch.randn(x0.shape, generator=key_generator(seed, _TAG_EVAL, 3)).to(dev)
+            values = self._values(w[pick], f[pick]).to(dev) if self.value else None
             self.held = _Pairs(x0=x0, formulas=torch.as_tensor(f[pick], device=dev),
-                               labels=torch.as_tensor(lab[pick], device=dev), noise=noise)
+                               labels=torch.as_tensor(lab[pick], device=dev), noise=noise,
+                               values=values)
         log(f"train-regressor: {len(self.train_starts)} training windows of {horizon} steps, "
             f"{len(pool)} formulas, {self.positive_rate:.1%} of random pairs satisfied"
             + (" (balanced batches)" if config.balance else ""))
+
+    def _values(self, starts: np.ndarray, formula_rows: np.ndarray) -> Tensor:
+        """The value target v (N,) of windows from ``starts`` for closure formulas."""
+        forms = [self.closure.formulas[int(j)] for j in formula_rows]
+        return window_values(self.score, self.xy, forms, starts, self.horizon,
+                             self.config.value_scale)
 
     def provenance_config(self, dd: Dist) -> dict[str, Any]:
         return {"train": self.config.to_dict(), "regressor": self.model_cfg.to_dict(),
@@ -269,7 +359,10 @@ class RegressorTrainer(Trainer):
         self.y = torch.as_tensor(lab[pick], dtype=torch.float32, device=dev)
         logit = self.net(noisy(plan, x0, t, noise), t, self.graphs,
                          torch.as_tensor(f[pick], device=dev))
-        loss = F.binary_cross_entropy_with_logits(logit, self.y)
+        if self.value:  # R regresses the continuous value (the exact label stays for metrics)
+            loss = F.mse_loss(logit, self._values(w[pick], f[pick]).to(dev))
+        else:
+            loss = F.binary_cross_entropy_with_logits(logit, self.y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -312,6 +405,7 @@ class RegressorTrainer(Trainer):
             "steps": done.step, "seed": done.seed, "batch_size": config.batch_size,
             "final_loss": last.get("loss"), "positive_rate": self.positive_rate,
             "balanced": config.balance, "label": LABEL_DEFINITION, "inputs": self.inputs,
+            **({"target": "value", "value": VALUE_DEFINITION} if self.value else {}),
             "closure_formulas": len(self.closure),
             "eval_pairs": len(held.labels) if held else 0, **final,
         }
@@ -325,6 +419,7 @@ class RegressorTrainer(Trainer):
         return {
             "output": str(paths.output), "content_hash": payload["content_hash"],
             "env_id": data.base.env_id, "steps": done.step, "horizon": pc.horizon,
+            **({"target": "value"} if self.value else {}),
             "final_loss": last.get("loss"), "train_acc": last.get("train_acc"),
             "positive_rate": round(self.positive_rate, 4),
             "pairs_per_s": round(done.rate_of * config.batch_size, 1),
@@ -354,6 +449,7 @@ def train(
     show_progress: bool = True,
     closure_path: str = "<closure>",
     threads: int | None = None,
+    regions: RegionSpec | None = None,
 ) -> dict[str, Any]:
     """Train the regressor for the long-horizon ``plan`` model and write its checkpoint;
     returns the summary dict.
@@ -362,11 +458,12 @@ def train(
     another plan model; ``inputs`` are the content hashes a resume must match. Raises
     InputError for bad input, WorkError when the loss goes non-finite or a write fails,
     TrainingInterrupted on SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU
-    threads.
+    threads. ``regions``: what ``config.target == "value"`` scores positions against (the
+    dataset's labelling regions, :func:`dataset_regions`; default the env spec's).
     """
     trainer = RegressorTrainer(data, closure, plan, config, plan_hash=plan_hash,
                                env_spec=env_spec, inputs=inputs, seed=seed,
-                               closure_path=closure_path)
+                               closure_path=closure_path, regions=regions)
     summary = run(trainer, RunOptions(output=output, seed=seed, device=device, resume=resume,
                                       force=force, threads=threads, argv=argv,
                                       show_progress=show_progress, input_paths=input_paths))

@@ -1,10 +1,18 @@
 """LTLDoG-R's satisfaction regressor ``R(x_t, t, φ)`` over noisy long-horizon trajectories.
 
-``R`` returns the logit of "the CLEAN trajectory x_0 behind the noisy ``x_t`` satisfies φ",
-for ``x_t ~ q(x_t | x_0)`` under the plan model's own DDPM schedule at diffusion step ``t``
-(training: :mod:`doppler_cli.learn.train_regressor`). The ``ltldog-r`` baseline guides the
-long-horizon plan model with ``∇_{x_t} log σ(R(x_t, t, φ))`` (:mod:`doppler_cli.planning.
-baselines.ltldog_r`), as LTLDoG's regression guidance (after Diffuser's value guidance) does.
+What ``R`` returns is its config's ``target`` (training: :mod:`doppler_cli.learn.
+train_regressor`), for ``x_t ~ q(x_t | x_0)`` under the plan model's own DDPM schedule at
+diffusion step ``t``:
+
+* ``classifier`` (the default): the logit of "the CLEAN trajectory x_0 behind the noisy
+  ``x_t`` satisfies φ" (BCE on the exact verdict); the ``ltldog-r`` baseline guides with
+  ``∇_{x_t} log σ(R(x_t, t, φ))``;
+* ``value``: a regression (MSE) of x_0's continuous satisfaction value, the smooth robustness
+  score of :mod:`.ltl_score` squashed by tanh (> 0: satisfied), as LTLDoG's reference trains
+  its regressor on its DTL value; ``ltldog-r`` then climbs ``∇_{x_t} R`` and stops once R > 0
+  (:mod:`doppler_cli.planning.baselines.ltldog_r`).
+
+Either way ``R > 0`` reads as "satisfied".
 
 Architecture (after LTLDoG's ``ValueClassifier``, the down-sampling half of Diffuser's U-Net):
 
@@ -58,6 +66,7 @@ from .unet import N_GROUPS, ResidualTemporalBlock, sinusoidal_embedding
 
 __all__ = [
     "FORMAT",
+    "TARGETS",
     "LoadedRegressor",
     "RegressorConfig",
     "SatisfactionRegressor",
@@ -68,12 +77,16 @@ __all__ = [
 ]
 
 FORMAT = "doppler.regressor/1"
+# What a regressor is trained on (module docstring); learn.regressor_config mirrors it
+# without importing torch (a test checks they agree).
+TARGETS = ("classifier", "value")
 
 
 @dataclass(frozen=True)
 class RegressorConfig:
     """Everything needed to rebuild a regressor. ``horizon`` and ``n_diffusion_steps`` are the
-    plan model's; ``propositions`` fix the formula graph's one-hot vocabulary."""
+    plan model's; ``propositions`` fix the formula graph's one-hot vocabulary; ``target`` is
+    what the output means (:data:`TARGETS`, module docstring)."""
 
     obs_dim: int
     act_dim: int
@@ -86,6 +99,7 @@ class RegressorConfig:
     hidden: int = 256
     gnn_hidden: int = 32
     gnn_layers: int = 8
+    target: str = "classifier"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
@@ -105,6 +119,8 @@ class RegressorConfig:
             raise ValueError(f"kernel_size must be odd, got {self.kernel_size}")
         if self.hidden < 1 or self.gnn_hidden < 1 or self.gnn_layers < 1:
             raise ValueError("hidden, gnn_hidden and gnn_layers must be >= 1")
+        if self.target not in TARGETS:
+            raise ValueError(f"target must be one of {list(TARGETS)}, got {self.target!r}")
 
     @property
     def transition_dim(self) -> int:
@@ -122,6 +138,8 @@ class RegressorConfig:
         d = asdict(self)
         for key in ("propositions", "dim_mults"):
             d[key] = list(d[key])
+        if self.target == "classifier":
+            del d["target"]  # absent by default: classifier checkpoints stay as they were
         return d
 
     @classmethod
@@ -165,8 +183,9 @@ class SatisfactionRegressor(nn.Module):
         return self.encoder(graph)
 
     def logits(self, x_t: Tensor, t: Tensor, formula_emb: Tensor) -> Tensor:
-        """Logits (B,) of noisy trajectories ``x_t`` (B, D, H) (normalized, channels layout)
-        at diffusion steps ``t`` (B,) or (1,), for formula embeddings (B, E) or (1, E)."""
+        """R (B,) of noisy trajectories ``x_t`` (B, D, H) (normalized, channels layout) at
+        diffusion steps ``t`` (B,) or (1,), for formula embeddings (B, E) or (1, E): a logit
+        for a classifier, the predicted value for a value regressor."""
         cfg = self.config
         if x_t.ndim != 3 or x_t.shape[1:] != (cfg.transition_dim, cfg.horizon):
             raise ValueError(f"x_t must be (B, {cfg.transition_dim}, {cfg.horizon}), got "
@@ -189,16 +208,22 @@ class SatisfactionRegressor(nn.Module):
         return self.logits(x_t, t, self.embed(graph)[formula_pos])
 
     @torch.no_grad()
-    def probability(self, traj_n: Tensor, formulas: Sequence[Formula | str],
-                    t: int = 0) -> Tensor:
-        """σ(R) of normalized trajectories (B, H, D) at step ``t`` (0: clean), one formula per
+    def predict(self, traj_n: Tensor, formulas: Sequence[Formula | str], t: int = 0) -> Tensor:
+        """R of normalized trajectories (B, H, D) at step ``t`` (0: clean), one formula per
         row (text or Formula over the regressor's propositions)."""
         dev = self.normalizer.mins.device
         items = [parse(f, self.config.propositions) for f in formulas]
         emb = self.embed(FormulaGraphs(items, self.config.propositions, device=dev).all())
         x = traj_n.to(dev).transpose(1, 2)
         steps = torch.full((x.shape[0],), int(t), dtype=torch.long, device=dev)
-        return torch.sigmoid(self.logits(x, steps, emb))
+        return self.logits(x, steps, emb)
+
+    @torch.no_grad()
+    def probability(self, traj_n: Tensor, formulas: Sequence[Formula | str],
+                    t: int = 0) -> Tensor:
+        """σ(R) of normalized trajectories (B, H, D) at step ``t`` (0: clean), one formula per
+        row: a classifier's satisfaction probability."""
+        return torch.sigmoid(self.predict(traj_n, formulas, t))
 
 
 # -- checkpoints --------------------------------------------------------------------------------
@@ -235,6 +260,11 @@ class LoadedRegressor(LoadedCheckpoint):
     @property
     def config(self) -> RegressorConfig:
         return self.model.config
+
+    @property
+    def target(self) -> str:
+        """What the regressor was trained on: ``classifier`` or ``value`` (:data:`TARGETS`)."""
+        return self.model.config.target
 
     @property
     def trained_with(self) -> dict[str, str | None]:

@@ -20,9 +20,22 @@ fed ``x0_hat`` it would score inputs unlike any it was trained on; it also makes
 plan much cheaper than backpropagating every guided pass through the U-Net (BENCHMARKS.md,
 Planner speed). Scale 0 is ``sample``'s unguided draw bit for bit (tested).
 
-Plans are executed open loop (planned once, tracked to the end, as the paper runs LTLDoG); a
-decision's score is the regressor's satisfaction probability σ(R(plan, 0, φ)) of the plan it
-returns.
+The guide is chosen by what the regressor checkpoint says it was trained on (its config's
+``target``, ``train-regressor --target``):
+
+* ``classifier`` (the default): the update above, ``∇ log σ(R)``, at every guided pass;
+* ``value`` (LTLDoG-R as its reference builds it: a regression of the continuous satisfaction
+  value): the update climbs ``∇ R`` itself, and a sample whose predicted value is already
+  positive is left where it is -- the reference's ``n_step_guided_p_sample`` breaks out of its
+  K guide steps once ``y > 0`` (clear-nus/ltldog ``maze2d/diffuser/guides/functions.py``,
+  batch 1, so per sample). Here the guide's objective is ``R`` where ``R <= 0`` and 0 where
+  ``R > 0``, so such a sample's gradient is 0 and the remaining passes of the step leave it
+  unchanged, as breaking out would.
+
+Plans are executed open loop (planned once, tracked to the end, as the paper runs LTLDoG;
+``plan --open-loop-steps limit`` for the reference's episode-limit execution); a decision's
+score is the classifier's satisfaction probability σ(R(plan, 0, φ)) of the plan it returns,
+or the value regressor's predicted value R(plan, 0, φ) (> 0: satisfied).
 """
 
 from __future__ import annotations
@@ -47,7 +60,7 @@ if TYPE_CHECKING:  # torch is imported where the method runs, not when the CLI s
     from doppler_cli.models.sampling import Noise
 
 __all__ = ["DEFAULT_N_GUIDE_STEPS", "DEFAULT_OFF_LAST", "DEFAULT_SCALE", "LtldogRMethod",
-           "regressor_guided_sample"]
+           "regressor_guided_sample", "value_objective"]
 
 # The LTLDoG reference's regression-guidance settings for maze2d (config/maze2d.py:
 # n_guide_steps 10, scale 50, t_stopgrad 2, scale_grad_by_std False).
@@ -66,6 +79,15 @@ def _load_regressor(path: Path, device: str, env_id: str | None) -> Any:
 register_model_role("regressor", "regressor.pt", _load_regressor)
 
 
+def value_objective(value: torch.Tensor) -> torch.Tensor:
+    """A value regressor's guide objective: R where R <= 0, 0 where R > 0 -- a sample whose
+    predicted value is positive gets no gradient, the reference's early stop (module
+    docstring)."""
+    import torch
+
+    return torch.where(value > 0, torch.zeros_like(value), value)
+
+
 def regressor_guided_sample(
     model: OptionDiffusion,
     regressor: SatisfactionRegressor,
@@ -79,8 +101,10 @@ def regressor_guided_sample(
     normalized: bool = False,
 ) -> torch.Tensor:
     """One plan per start (B, obs_dim) (data units) with its formula -> (B, H, D), guided by
-    ``∇ log σ(R(x_i, i, φ))`` (module docstring). ``scale = 0`` (or ``n_guide_steps = 0``) is
-    ``models.sampling.sample(model, start_obs, 1)`` bit for bit with the same generator."""
+    ``∇ log σ(R(x_i, i, φ))`` for a classifier regressor, by ``∇ R`` with the early stop of
+    :func:`value_objective` for a value regressor (its config's ``target``; module
+    docstring). ``scale = 0`` (or ``n_guide_steps = 0``) is ``models.sampling.sample(model,
+    start_obs, 1)`` bit for bit with the same generator."""
     import torch
     import torch.nn.functional as F
 
@@ -118,10 +142,13 @@ def regressor_guided_sample(
         graph = FormulaGraphs(list(number), props, device=device).all()
         emb = regressor.embed(graph)[torch.as_tensor(rows, dtype=torch.long, device=device)]
 
+    value = rc.target == "value"
+
     def guide(view: torch.Tensor, i: int) -> torch.Tensor:
         # the guide's (B, 1, H, D) view back to the regressor's channels layout (B, D, H)
         t = torch.full((b,), i, dtype=torch.long, device=device)
-        return F.logsigmoid(regressor.logits(view[:, 0].transpose(1, 2), t, emb))
+        out = regressor.logits(view[:, 0].transpose(1, 2), t, emb)
+        return value_objective(out) if value else F.logsigmoid(out)
 
     return sample(model, start_obs, 1, guide=guide, zeta=float(scale), off_last=off_last,
                   n_guide_steps=n_guide_steps, guide_on="xt", generator=generator,
@@ -135,8 +162,8 @@ class LtldogRMethod(LongHorizonMethod):
 
     name: ClassVar[str] = "ltldog-r"
     summary: ClassVar[str] = ("LTLDoG-R: one long-horizon plan guided by a satisfaction "
-                              "regressor on noisy trajectories (10 guide steps, scale 50), "
-                              "open loop")
+                              "regressor on noisy trajectories (10 guide steps, scale 50; a "
+                              "value regressor stops once its value is positive), open loop")
     requires: ClassVar[tuple[str, ...]] = ("plan", "regressor")
     scale: float = DEFAULT_SCALE
     n_guide_steps: int = DEFAULT_N_GUIDE_STEPS
@@ -150,7 +177,8 @@ class LtldogRMethod(LongHorizonMethod):
     def sample_plans(self, models: Models, start: torch.Tensor, formulas: Sequence[Formula],
                      settings: Mapping[str, Any], generator: Noise
                      ) -> tuple[torch.Tensor, np.ndarray]:
-        """(n, obs_dim) starts -> (n, H, D) guided plans (data units) and σ(R(plan, 0, φ))."""
+        """(n, obs_dim) starts -> (n, H, D) guided plans (data units) and σ(R(plan, 0, φ)) (a
+        value regressor: R(plan, 0, φ))."""
         plan, reg = models["plan"], models["regressor"]
         reg.check_plan(plan)  # a regressor only means something for its own plan model
         traj_n = regressor_guided_sample(
@@ -159,8 +187,11 @@ class LtldogRMethod(LongHorizonMethod):
             n_guide_steps=int(settings.get("n_guide_steps", self.n_guide_steps)),
             off_last=int(settings.get("guide_off_last", self.off_last)),
             generator=generator, normalized=True)
-        prob = reg.model.probability(traj_n, list(formulas), t=0)
-        return plan.model.unnormalize(traj_n), prob.detach().cpu().numpy()
+        if reg.model.config.target == "value":
+            score = reg.model.predict(traj_n, list(formulas), t=0)
+        else:
+            score = reg.model.probability(traj_n, list(formulas), t=0)
+        return plan.model.unnormalize(traj_n), score.detach().cpu().numpy()
 
 
 register(LtldogRMethod())
