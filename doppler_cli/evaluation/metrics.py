@@ -55,7 +55,7 @@ DTL_METRICS = ("plan_sat", "roll_sat")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
 # --option-select).
-OPTIONAL_SETTINGS = {"value": "q1", "select": "critic"}
+OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
@@ -96,8 +96,11 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # method (the label still names them): ζ, the diversity guidance scale of Algorithm 2, which
 # the paper gives only as a schedule {ζ_i} without values (plan --zeta). Another decision rule
 # (plan --option-select progress) is not Algorithm 1 (argmax Q1) and M is the paper's 4: rows
-# with either are extra rows with their own label, never beside the paper's figures.
-DEPLOYABLE_SETTINGS = ("zeta",)
+# with either are extra rows with their own label, never beside the paper's figures. The
+# long-horizon baselines' execution for the env's episode limit, holding the last waypoint
+# (plan --open-loop-steps limit), is the reference code's protocol behind their published
+# figures, so those rows stand beside them too.
+DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

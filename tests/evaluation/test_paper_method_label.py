@@ -1,0 +1,32 @@
+"""Which rows are the paper's methods: a row's label names every setting that differs from the
+method's deployment defaults, and only the paper's method (up to the settings the paper
+leaves open, or the reference protocol behind a baseline's published figure) stands beside
+the paper's figures (DESIGN §7)."""
+
+from __future__ import annotations
+
+from doppler_cli.evaluation.metrics import method_label, paper_comparable
+
+
+def test_the_paper_method_at_its_defaults_is_comparable():
+    assert method_label("doppler", {"m": 4, "zeta": 1.0}) == "doppler"
+    assert paper_comparable("doppler", {"m": 4, "zeta": 1.0})
+
+
+def test_zeta_is_named_but_stays_beside_the_paper():
+    assert method_label("doppler", {"m": 4, "zeta": 0.5}) == "doppler (zeta=0.5)"
+    assert paper_comparable("doppler", {"m": 4, "zeta": 0.5})
+
+
+def test_another_rule_or_m_is_an_extra_row():
+    assert method_label("doppler", {"m": 4, "zeta": 1.0, "select": "progress"}) == \
+        "doppler (select=progress)"
+    assert not paper_comparable("doppler", {"m": 4, "zeta": 1.0, "select": "progress"})
+    assert not paper_comparable("doppler", {"m": 8, "zeta": 1.0})
+
+
+def test_the_reference_execution_of_a_baseline_is_named_and_comparable():
+    settings = {"m": 1, "open_loop_steps": "limit"}
+    assert method_label("diffuser", settings) == "diffuser (open_loop_steps=limit)"
+    assert paper_comparable("diffuser", settings)
+    assert method_label("diffuser", {"m": 1, "open_loop_steps": "plan"}) == "diffuser"
