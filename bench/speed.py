@@ -20,13 +20,20 @@ the step limit: ``--max-options`` caps it (the cost per episode scales with it).
     .venv/bin/python bench/speed.py --base BASE                  # the full run (long)
     .venv/bin/python bench/speed.py --base BASE --quick          # 16 episodes, 3 options
     .venv/bin/python bench/speed.py --base BASE --episodes 64 --max-options 5 --repeats 2
+    .venv/bin/python bench/speed.py --new-flag precision=bfloat16 --quick
 
-(BASE: the commit to compare against, e.g. the one before a speed change.)
+(BASE: the commit to compare against, e.g. the one before a speed change.) ``--new-flag
+KEY=VALUE`` (repeatable) compares this tree with a method setting (``plan``'s recorded
+settings: ``precision=bfloat16`` is ``plan --precision bfloat16``) against this same tree
+without it (the base, unless ``--base`` names a commit). A setting that changes floating point
+makes ``same`` "no"; the table then gives the largest difference of the one decision's
+candidates (data units).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -65,25 +72,32 @@ def _worker(job: dict[str, Any]) -> dict[str, Any]:
     models["diffusion"].model.load_state_dict(weights["diffusion"])
     models["critic"].critic.load_state_dict(weights["critic"])
     method = get_method(job["method"])
-    settings = method.settings(4, 1.0)
+    settings = {**method.settings(4, 1.0), **job.get("extra", {})}
     if job["kind"] == "decision":
+        numerics: Any = contextlib.nullcontext()
+        if "precision" in settings:  # what the planner does for a recorded precision
+            from doppler_cli.models.sampling import precision
+
+            numerics = precision(str(settings["precision"]))
         from doppler_cli.ltl import parse
 
         phi = parse("~p2 U (p5 & (~p3 U p0))")
         state = np.array([[1.0, 1.0, 0.0, 0.0]])
         gen = torch.Generator().manual_seed(0)
         digest = hashlib.sha256()
-        d = method.decide(models, state, [phi], settings, [gen])  # warm-up, and the digest
-        digest.update(np.ascontiguousarray(d.candidates).tobytes())
-        digest.update(np.ascontiguousarray(d.values).tobytes())
-        times, walls = [], []
-        for _ in range(job["repeats"]):
-            t0, w0 = time.process_time(), time.perf_counter()
-            method.decide(models, state, [phi], settings, [gen])
-            times.append(time.process_time() - t0)
-            walls.append(time.perf_counter() - w0)
+        with numerics:
+            d = method.decide(models, state, [phi], settings, [gen])  # warm-up, the digest
+            digest.update(np.ascontiguousarray(d.candidates).tobytes())
+            digest.update(np.ascontiguousarray(d.values).tobytes())
+            times, walls = [], []
+            for _ in range(job["repeats"]):
+                t0, w0 = time.process_time(), time.perf_counter()
+                method.decide(models, state, [phi], settings, [gen])
+                times.append(time.process_time() - t0)
+                walls.append(time.perf_counter() - w0)
         return {"ms": 1e3 * statistics.median(times), "wall_ms": 1e3 * statistics.median(walls),
-                "digest": digest.hexdigest()}
+                "digest": digest.hexdigest(),
+                "candidates": np.asarray(d.candidates, np.float64).ravel().tolist()}
 
     from doppler_cli.envs.registry import make
     from doppler_cli.ltl import read_tasks
@@ -154,7 +168,11 @@ def _save_weights(path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--base", default="HEAD", help="the old code: a commit (default HEAD)")
+    ap.add_argument("--base", default=None,
+                    help="the old code: a commit (default HEAD; with --new-flag, this tree)")
+    ap.add_argument("--new-flag", action="append", default=[], metavar="KEY=VALUE",
+                    help="a method setting for the new run only (repeatable), e.g. "
+                         "precision=bfloat16")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--batch", type=int, default=64)
@@ -169,7 +187,21 @@ def main() -> None:
         return
     if args.quick:
         args.episodes, args.max_options, args.repeats = 16, 3, 1
-    old, new = str(_base_tree(args.base)), str(ROOT)
+    extra = {}
+    for flag in args.new_flag:
+        key, sep, value = flag.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--new-flag {flag!r}: expected KEY=VALUE")
+        try:
+            extra[key] = json.loads(value)
+        except json.JSONDecodeError:
+            extra[key] = value
+    if args.base is None and not extra:
+        args.base = "HEAD"
+    old = str(_base_tree(args.base)) if args.base is not None else str(ROOT)
+    new = str(ROOT)
+    base_name = args.base if args.base is not None else "this tree"
+    new_name = "new" + "".join(f" {k}={v}" for k, v in extra.items())
     with tempfile.TemporaryDirectory() as tmp:
         weights = Path(tmp) / "weights.pt"
         _save_weights(weights)
@@ -179,25 +211,32 @@ def main() -> None:
                 job = {"kind": kind, "method": name, "weights": str(weights),
                        "repeats": args.decision_repeats, "episodes": args.episodes,
                        "batch": args.batch, "max_options": args.max_options}
-                res: dict[str, list[dict[str, Any]]] = {old: [], new: []}
+                res: dict[str, list[dict[str, Any]]] = {"old": [], "new": []}
                 pairs = args.repeats if kind != "decision" else max(args.repeats, 2)
                 for rep in range(pairs):
-                    for tree in ((old, new) if rep % 2 == 0 else (new, old)):
-                        res[tree].append(_run({**job, "tree": tree}))
-                        print(f"  {name} {kind} {'new' if tree == new else 'old'}: "
-                              f"{res[tree][-1]}", file=sys.stderr)
-                rows.append((name, kind, res[old], res[new]))
+                    for side in (("old", "new") if rep % 2 == 0 else ("new", "old")):
+                        tree = old if side == "old" else new
+                        run = {**job, "tree": tree, "extra": extra if side == "new" else {}}
+                        res[side].append(_run(run))
+                        shown = {k: v for k, v in res[side][-1].items() if k != "candidates"}
+                        print(f"  {name} {kind} {side}: {shown}", file=sys.stderr)
+                rows.append((name, kind, res["old"], res["new"]))
     load = os.getloadavg()[0]
-    print(f"# bench/speed.py: base {args.base}, {args.episodes} episodes, batch {args.batch}, "
-          f"at most {args.max_options} options, 1 thread, load average {load:.1f}\n")
+    print(f"# bench/speed.py: base {base_name}, {new_name}, {args.episodes} episodes, batch "
+          f"{args.batch}, at most {args.max_options} options, 1 thread, load average "
+          f"{load:.1f}\n")
     print("| method | what | old | new | new/old speed | same |")
     print("|---|---|---:|---:|---:|---|")
+    import numpy as np
     for name, kind, o, n in rows:
         same = "yes" if {r["digest"] for r in o} == {r["digest"] for r in n} and len(
             {r["digest"] for r in o}) == 1 else "NO"
         if kind == "decision":
             mo = statistics.median(r["ms"] for r in o)
             mn = statistics.median(r["ms"] for r in n)
+            if same != "yes" and "candidates" in o[0] and "candidates" in n[0]:
+                gap = np.abs(np.asarray(o[0]["candidates"]) - np.asarray(n[0]["candidates"]))
+                same = f"no (candidates: max abs diff {gap.max():.3g})"
             print(f"| {name} | one decision (M = 4), CPU ms | {mo:.1f} | {mn:.1f} | {mo / mn:.2f}x "
                   f"| {same} |")
         else:
