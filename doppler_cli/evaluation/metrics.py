@@ -55,7 +55,8 @@ DTL_METRICS = ("plan_sat", "roll_sat")
 DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
 # --option-select).
-OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan"}
+OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan",
+                     "precision": "float32"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")

@@ -30,3 +30,12 @@ def test_the_reference_execution_of_a_baseline_is_named_and_comparable():
     assert method_label("diffuser", settings) == "diffuser (open_loop_steps=limit)"
     assert paper_comparable("diffuser", settings)
     assert method_label("diffuser", {"m": 1, "open_loop_steps": "plan"}) == "diffuser"
+
+
+def test_a_lower_precision_sampler_is_an_extra_row():
+    """bfloat16 denoising changes the samples' floats: its row is named and stands apart
+    until validation shows it plans as float32 does."""
+    settings = {"m": 4, "zeta": 1.0, "precision": "bfloat16"}
+    assert method_label("doppler", settings) == "doppler (precision=bfloat16)"
+    assert not paper_comparable("doppler", settings)
+    assert method_label("doppler", {"m": 4, "zeta": 1.0, "precision": "float32"}) == "doppler"
