@@ -51,9 +51,10 @@ def test_update_fills_marked_blocks_only(tmp_path: Path) -> None:
         update_readme("<!-- results:t9 -->\n<!-- /results -->", tmp_path)
 
 
-def test_readme_matches_the_committed_results() -> None:
-    readme = (ROOT / "README.md").read_text()
-    if not BLOCK.search(readme):
-        pytest.skip("README.md has no generated results block yet")
-    assert update_readme(readme, ROOT / "docs" / "results") == readme, \
-        "README.md drifted: python -m doppler_cli.evaluation.readme_tables --write"
+@pytest.mark.parametrize("doc", ["README.md", "BENCHMARKS.md"])
+def test_the_documents_match_the_committed_results(doc: str) -> None:
+    text = (ROOT / doc).read_text()
+    if not BLOCK.search(text):
+        pytest.skip(f"{doc} has no generated results block yet")
+    assert update_readme(text, ROOT / "docs" / "results") == text, \
+        f"{doc} drifted: python -m doppler_cli.evaluation.readme_tables --readme {doc} --write"
