@@ -101,6 +101,14 @@ class CriticTrainConfig:
         "value still reaches every formula through the bootstrap on true).", kind="choice",
         choices=TASK_PHASES, default="always")
 
+    # Algorithm 1's target clipped to the returns the reward allows (learn.critic_targets
+    # target_bound): [-1, 1], or [-(1 + w), 1 + w] with a task reward of weight w.
+    clip_target: bool = setting(
+        "Clip the Bellman target r + γ^k (1 - done) min(Q1', Q2') to the range of returns the "
+        "reward allows: [-1, 1] for the LTL reward (±1 once, when the formula resolves); "
+        "[-(1 + w), 1 + w] where a task reward of weight w (--task-reward-weight) is added. "
+        "Default: unclipped, as Algorithm 1.", kind="flag", default=False)
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
@@ -110,6 +118,8 @@ class CriticTrainConfig:
             d["option_dims"] = list(self.option_dims)
         if self.lr_schedule == "constant":
             del d["lr_schedule"]  # absent by default: configs of earlier runs stay
+        if not self.clip_target:
+            del d["clip_target"]  # absent by default: configs of earlier runs stay
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,

@@ -2,6 +2,7 @@
 
 - :func:`td_targets`, :func:`bellman_targets`: step 3-4 of Algorithm 1 (``learn.train_critic``):
   the best of M proposals by the target Q1, smoothed by clipped noise, clipped double-Q;
+  with ``--clip-target`` the target clipped to the reward's range (:func:`target_bound`);
 - :class:`TargetSource` (:class:`FreshTargets`, :class:`BankTargets`, :func:`make_source`):
   a batch of training windows with M proposals at each end state, fresh or from a bank;
 - :func:`diffusion_proposer`: proposals sampled i.i.d. from the option diffusion model.
@@ -12,6 +13,7 @@ resumed run re-samples the bank it would hold (:meth:`BankTargets.setup`).
 
 from __future__ import annotations
 
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -35,6 +37,7 @@ __all__ = [
     "bellman_targets",
     "diffusion_proposer",
     "make_source",
+    "target_bound",
     "td_targets",
 ]
 
@@ -46,11 +49,31 @@ TAG_BANK = 1  # the key of bank fills' generators (seed, rank, TAG_BANK, fill)
 
 # -- the Bellman target -------------------------------------------------------------------------
 def td_targets(reward: Tensor, done: Tensor, q1_next: Tensor, q2_next: Tensor, gamma: float,
-               k: int) -> Tensor:
+               k: int, bound: float | None = None) -> Tensor:
     """Clipped double-Q target ``y = r + γ^k (1 − done) min(Q1', Q2')``; the bootstrap of a
-    done transition is dropped (``torch.where``, so even a non-finite Q' there is ignored)."""
+    done transition is dropped (``torch.where``, so even a non-finite Q' there is ignored).
+
+    ``bound`` (``train-critic --clip-target``): ``y`` clipped to [−bound, bound], the range
+    of the returns the reward allows (:func:`target_bound`), so a bootstrap that overestimates
+    can never teach a value no option has; None (the default) leaves ``y`` as Algorithm 1
+    defines it."""
     boot = torch.where(done, torch.zeros_like(q1_next), torch.minimum(q1_next, q2_next))
-    return reward + (gamma ** k) * boot
+    y = reward + (gamma ** k) * boot
+    return y if bound is None else y.clamp(-bound, bound)
+
+
+def target_bound(task_weight: float) -> float:
+    """The largest |return| of a chain of options, the bound of ``--clip-target``.
+
+    The LTL reward is ±1 once, at the step φ resolves (then true/false absorb with reward 0),
+    so its discounted return lies in [−1, 1]. A task reward of weight w adds w (R(s_k) − R(s_0))
+    per option with R in [0, 1]; discounted along a chain those differences sum to
+    Σ_j c_j R(s_jk) − R(s_0) with c_j >= 0 and Σ c_j <= 1 (γ <= 1), i.e. into [−w, w]. So a
+    return lies in [−(1 + w), 1 + w]; with w = 0 that is the LTL's [−1, 1]."""
+    w = float(task_weight)
+    if not (math.isfinite(w) and w >= 0):
+        raise ValueError(f"task weight must be >= 0, got {task_weight}")
+    return 1.0 + w
 
 
 @torch.no_grad()
@@ -69,11 +92,13 @@ def bellman_targets(
     noise_clip: float,
     generator: torch.Generator | None = None,
     embeddings: tuple[Tensor, Tensor] | None = None,
+    bound: float | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Targets of Algorithm 1 for a batch: the proposal (B, M, O) with the highest target Q1
     at (s_k, φ_k), plus clipped Gaussian noise, scored by both target critics; returns
     ``(y (B,), index of the chosen proposal (B,))``. ``embeddings``: ``target.embed(graph)``
-    when the caller already holds it (the target networks change only at a Polyak update)."""
+    when the caller already holds it (the target networks change only at a Polyak update);
+    ``bound``: clip ``y`` to [−bound, bound] (:func:`td_targets`)."""
     e1, e2 = target.embed(graph) if embeddings is None else embeddings
     f1, f2 = e1[next_pos], e2[next_pos]
     q_all = target.q1.value(next_state[:, None, :], proposals, f1[:, None, :])
@@ -84,7 +109,7 @@ def bellman_targets(
         chosen = (chosen + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
     q1n = target.q1.value(next_state, chosen, f1)
     q2n = target.q2.value(next_state, chosen, f2)
-    return td_targets(reward, done, q1n, q2n, gamma, k), best
+    return td_targets(reward, done, q1n, q2n, gamma, k, bound), best
 
 
 # -- target sources -----------------------------------------------------------------------------

@@ -14,7 +14,8 @@ One step, for a batch of B transitions ``(s_0, φ, o, r, s_k, φ_k, done)``:
    the drawn formulas and is terminal only once the task is done (``learn.transitions``);
 3. M target proposals at ``s_k`` (a :class:`TargetSource`), the best by the target Q1,
    smoothed by clipped noise (σ 0.02, clip 0.05, normalized units, then clipped to [-1, 1]);
-4. ``y = r + γ^k (1 − done) min(Q1', Q2')`` (:func:`td_targets`), loss
+4. ``y = r + γ^k (1 − done) min(Q1', Q2')`` (:func:`td_targets`; with ``--clip-target``
+   clipped to the reward's range of returns, :func:`target_bound`), loss
    ``(Q1 − y)² + (Q2 − y)²``, one Adam step on both critics;
 5. Polyak ``τ = 0.005`` on the target networks every ``target_every`` = 2 steps.
 
@@ -89,6 +90,7 @@ from .critic_targets import (
     bellman_targets,
     diffusion_proposer,
     make_source,
+    target_bound,
     td_targets,
 )
 from .data import (
@@ -109,8 +111,8 @@ __all__ = [
     "PRESETS", "TARGET_MODES", "BankTargets", "CriticData", "CriticTrainConfig", "FreshTargets",
     "HeldOut", "Proposer", "TargetSource", "bellman_targets", "build_heldout", "check_inputs",
     "diffusion_proposer", "draw_formulas", "heldout_agreement", "load_closure",
-    "load_critic_data", "make_source", "resolve_config", "split_episodes", "td_targets",
-    "train", "with_task_reward",
+    "load_critic_data", "make_source", "resolve_config", "split_episodes", "target_bound",
+    "td_targets", "train", "with_task_reward",
 ]
 
 TRAIN_FORMAT = "doppler.critic-train/1"
@@ -195,6 +197,8 @@ class CriticTrainer(Trainer):
                  closure_path: str) -> None:
         self.config = config = with_task_reward(config, data.base.env_id)
         self.weight = float(config.task_reward_weight or 0.0)
+        # --clip-target: the range of returns of this reward (None: Algorithm 1's target)
+        self.bound = target_bound(self.weight) if config.clip_target else None
         self.data, self.closure, self.proposer, self.horizon = data, closure, proposer, horizon
         self.k = horizon - 1
         self.normalizer, self.diffusion = normalizer, diffusion
@@ -329,7 +333,8 @@ class CriticTrainer(Trainer):
         self.y, _ = bellman_targets(
             self.target, sk, self.all_graphs, torch.as_tensor(nxt_np, device=dev), proposals,
             self.reward, self.done, gamma=config.gamma, k=k, noise_std=config.noise_std,
-            noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings())
+            noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings(),
+            bound=self.bound)
         q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev))
         loss = F.mse_loss(q1, self.y) + F.mse_loss(q2, self.y)
         self.optimizer.zero_grad(set_to_none=True)
@@ -397,6 +402,8 @@ class CriticTrainer(Trainer):
                        "R = 1" if weight > 0 else "r_LTL"),
             "label_convention": "option from row i is charged with labels of rows "
                                 "i+1..i+k (learn.transitions)",
+            # absent = Algorithm 1's unclipped target (checkpoints of earlier runs)
+            **({"target_clip": [-self.bound, self.bound]} if self.bound is not None else {}),
             "inputs": self.inputs, "closure_formulas": len(self.closure),
             **{key: v for key, v in final.items() if v is not None},
         }
