@@ -108,6 +108,15 @@ class CriticTrainConfig:
         "reward allows: [-1, 1] for the LTL reward (±1 once, when the formula resolves); "
         "[-(1 + w), 1 + w] where a task reward of weight w (--task-reward-weight) is added. "
         "Default: unclipped, as Algorithm 1.", kind="flag", default=False)
+    # The labels of the option's imagined rows as critic input (models.critic label_features),
+    # by the dataset's labeller (its env spec's regions, checked against data/labels).
+    option_labels: bool = setting(
+        "Append the labels of the option's rows 1..k to the critic's option input: per "
+        "proposition the fraction of the k steps where it holds, how early it first holds "
+        "and whether it holds at the last step, by the dataset's labelling function (its env "
+        "spec's regions, which must reproduce data/labels). Recorded in the critic, so the "
+        "planner computes the same features for its candidates. Default: off (the option's "
+        "rows only).", kind="flag", default=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -120,17 +129,26 @@ class CriticTrainConfig:
             del d["lr_schedule"]  # absent by default: configs of earlier runs stay
         if not self.clip_target:
             del d["clip_target"]  # absent by default: configs of earlier runs stay
+        if not self.option_labels:
+            del d["option_labels"]  # absent by default: configs of earlier runs stay
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,
-                      propositions: Sequence[str]) -> CriticConfig:
+                      propositions: Sequence[str],
+                      regions: Mapping[str, Any] | None = None) -> CriticConfig:
+        """The critic's config; ``regions`` (a region spec dict) is the labeller of
+        ``option_labels``, required with it and ignored without."""
         from doppler_cli.models.critic import CriticConfig
 
+        if self.option_labels and regions is None:
+            raise ValueError("option_labels needs the labeller's regions")
         return CriticConfig(obs_dim=obs_dim, act_dim=act_dim, horizon=horizon,
                             propositions=tuple(propositions), hidden=self.hidden,
                             gnn_hidden=self.gnn_hidden, gnn_layers=self.gnn_layers,
                             option_actions=self.option_actions,
-                            shared_encoder=self.shared_encoder, option_dims=self.option_dims)
+                            shared_encoder=self.shared_encoder, option_dims=self.option_dims,
+                            option_labels=dict(regions) if self.option_labels and regions
+                            is not None else None)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

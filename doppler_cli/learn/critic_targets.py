@@ -105,8 +105,17 @@ def bellman_targets(
     best = q_all.argmax(dim=1)
     chosen = proposals[torch.arange(proposals.shape[0], device=proposals.device), best]
     if noise_std > 0:
-        noise = torch.randn(chosen.shape, generator=generator).to(chosen.device) * noise_std
-        chosen = (chosen + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
+        # The smoothing perturbs the option's rows; its label features (``--option-labels``,
+        # the last ``label_dim`` features) stay the labels of the proposal as sampled.
+        n_labels = target.config.label_dim
+        if n_labels == 0:
+            noise = torch.randn(chosen.shape, generator=generator).to(chosen.device) * noise_std
+            chosen = (chosen + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
+        else:
+            rows, labels = chosen[:, :-n_labels], chosen[:, -n_labels:]
+            noise = torch.randn(rows.shape, generator=generator).to(chosen.device) * noise_std
+            rows = (rows + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
+            chosen = torch.cat([rows, labels], dim=-1)
     q1n = target.q1.value(next_state, chosen, f1)
     q2n = target.q2.value(next_state, chosen, f2)
     return td_targets(reward, done, q1n, q2n, gamma, k, bound), best

@@ -63,6 +63,7 @@ import torch
 import torch.nn.functional as F
 
 from doppler_cli.console import log
+from doppler_cli.envs.regions import RegionSpec
 from doppler_cli.envs.registry import task_reward, task_reward_weight
 from doppler_cli.errors import InputError
 from doppler_cli.ltl import Closure
@@ -111,7 +112,8 @@ __all__ = [
     "PRESETS", "TARGET_MODES", "BankTargets", "CriticData", "CriticTrainConfig", "FreshTargets",
     "HeldOut", "Proposer", "TargetSource", "bellman_targets", "build_heldout", "check_inputs",
     "diffusion_proposer", "draw_formulas", "heldout_agreement", "load_closure",
-    "load_critic_data", "make_source", "resolve_config", "split_episodes", "target_bound",
+    "load_critic_data", "make_source", "option_label_regions", "resolve_config",
+    "split_episodes", "target_bound",
     "td_targets", "train", "with_task_reward",
 ]
 
@@ -136,6 +138,28 @@ def with_task_reward(config: CriticTrainConfig, env_id: str) -> CriticTrainConfi
         raise InputError(f"--task-reward-phase {config.task_reward_phase}: env '{env_id}' "
                          "trains without a task reward")
     return dataclasses.replace(config, task_reward_weight=float(w))
+
+
+def option_label_regions(data: LabelledData) -> dict[str, Any]:
+    """The labelling function of ``--option-labels`` as a region spec dict: the dataset's env
+    spec regions, which must be over the dataset's propositions and reproduce its
+    ``data/labels`` row for row (the critic's features must be the labels its rewards come
+    from); InputError otherwise."""
+    where = data.base.paths[0]
+    spec_d = data.base.env_spec.get("regions") if isinstance(data.base.env_spec, dict) \
+        else None
+    if not isinstance(spec_d, dict):
+        raise InputError("--option-labels: the dataset's env_spec has no regions (the "
+                         "labelling function the critic's features need)", path=where)
+    spec = RegionSpec.from_dict(spec_d, source=f"{where} env_spec.regions")
+    if spec.propositions != list(data.propositions):
+        raise InputError(f"--option-labels: the env spec's regions are over "
+                         f"{spec.propositions}, data/labels over {list(data.propositions)}",
+                         path=where)
+    if not np.array_equal(spec.label(data.obs), np.asarray(data.labels, dtype=np.uint8)):
+        raise InputError("--option-labels: the env spec's regions do not reproduce "
+                         "data/labels (labelled with other regions?)", path=where)
+    return spec.to_dict()
 
 
 def draw_formulas(pool: np.ndarray, n: int, generator: torch.Generator, *,
@@ -212,6 +236,7 @@ class CriticTrainer(Trainer):
             raise InputError(f"no training episode has {horizon} steps for one window",
                              path=data.base.paths[0])
         self.inputs = dict(inputs or {"dataset_hash": data.base.content_hash})
+        self.regions = option_label_regions(data) if config.option_labels else None
         self.last: dict[str, Any] = {}
 
     def check_output(self, paths: RunPaths, opts: RunOptions) -> None:
@@ -237,7 +262,8 @@ class CriticTrainer(Trainer):
         if self.normalizer is None:
             self.normalizer = LimitsNormalizer.fit(self.traj)
         self.critic_cfg = config.critic_config(data.base.obs_dim, data.base.act_dim,
-                                               self.horizon, self.closure.propositions)
+                                               self.horizon, self.closure.propositions,
+                                               self.regions)
         critic = TwinCritic(self.critic_cfg,
                             LimitsNormalizer.from_state(self.normalizer.to_state()))
         self.critic = self.module = critic.to(dd.device)
@@ -295,7 +321,9 @@ class CriticTrainer(Trainer):
                    if self.source.mode == "bank" else "")
                 + (f"; reward r_LTL + {weight:g} x task progress"
                    + (" under true only" if config.task_reward_phase == "satisfied" else "")
-                   + ", true open until the task is done" if weight > 0 else ""))
+                   + ", true open until the task is done" if weight > 0 else "")
+                + ("; target clipped to the reward's range" if self.bound is not None else "")
+                + ("; option labels as critic input" if self.regions is not None else ""))
         self.gamma_k = float(config.gamma) ** self.k
 
     def start(self, step: int) -> None:

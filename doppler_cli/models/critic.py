@@ -34,6 +34,24 @@ critic), so the critic sees exactly what the sampler produces and the target smo
   real block pose in ``s`` must learn the push from the data's real windows instead; at the
   small preset it pushed less than the one that reads the full rows (docs/experiments/pusht.md,
   "a critic that reads only the agent's path"), so ``stages/pusht.sh`` keeps all.
+* **option labels** (``option_labels``, ``train-critic --option-labels``; off by default):
+  the labels of the option's imagined rows 1..k (the labelling function, a region spec, is
+  stored in the config), appended to the option's features as 3 numbers per proposition p:
+  the fraction of the k steps where p holds, how early it first holds ((k − j + 1) / k for
+  the first row j = 1..k where it holds, 0 if never) and whether it holds at row k
+  (:func:`label_features`). Why this and not the progressed formula's embedding: the reward
+  the critic learns is a function of exactly these labels, and the critic otherwise has to
+  infer "enters ``b``" against "stays in free space" from k flattened states, the distinction
+  it misses most (docs/experiments/critic-choices.md); "first" gives the order in which an
+  option enters two regions, which an Until cares about ("reach b before c"), and "last"
+  which region the next option starts in. It is one function of the option's rows in every
+  path (training windows, bank and fresh target proposals, held-out pairs, the previews, the
+  planner's :func:`score`), because it lives in :meth:`TwinCritic.option_features`; a
+  progressed-formula feature would need φ in that function (the bank's proposals would have
+  to be re-labelled per drawn φ_k) and a formula progression per candidate at planning time.
+  The labels are of the rows in data units (the normalized rows mapped back through the
+  critic's normalizer) and are step functions: nothing flows back through them, and the
+  target smoothing noise perturbs the trajectory part only.
 * **formula** ``φ``: the root embedding of its graph (32 dims).
 
 The first layer is split into state / option / formula parts (the same function as one
@@ -50,12 +68,14 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from doppler_cli.envs.regions import RegionSpec
 from doppler_cli.ltl import OPERATOR_VOCABULARY, Formula, parse
 
 from .checkpoint import (
@@ -76,6 +96,7 @@ __all__ = [
     "QNetwork",
     "TwinCritic",
     "critic_payload",
+    "label_features",
     "load_critic",
     "make_target",
     "polyak_update",
@@ -103,6 +124,9 @@ class CriticConfig:
     shared_encoder: bool = True
     # The obs dims of the option's rows the critic sees (None: all of them).
     option_dims: tuple[int, ...] | None = None
+    # The region spec (RegionSpec.to_dict()) whose labels of the option's rows 1..k are
+    # appended to its features (label_features); None: none (checkpoints of earlier runs).
+    option_labels: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
@@ -124,6 +148,25 @@ class CriticConfig:
             raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
         if self.gnn_hidden < 1 or self.gnn_layers < 1:
             raise ValueError("gnn_hidden and gnn_layers must be >= 1")
+        if self.option_labels is not None:
+            spec = self.region_spec
+            assert spec is not None
+            if max(spec.position_dims) >= self.obs_dim and self.obs_dim != 2:
+                raise ValueError(f"option_labels' regions read obs dims "
+                                 f"{list(spec.position_dims)}, the obs has {self.obs_dim}")
+
+    @cached_property
+    def region_spec(self) -> RegionSpec | None:
+        """The labeller of ``option_labels`` (None without them)."""
+        if self.option_labels is None:
+            return None
+        return RegionSpec.from_dict(dict(self.option_labels), source="critic option_labels")
+
+    @property
+    def label_dim(self) -> int:
+        """Option features that are labels: 3 per proposition with ``option_labels``, else 0."""
+        spec = self.region_spec
+        return 0 if spec is None else 3 * len(spec.regions)
 
     @property
     def k(self) -> int:
@@ -142,7 +185,7 @@ class CriticConfig:
     def option_dim(self) -> int:
         seen = self.obs_dim if self.option_dims is None else len(self.option_dims)
         per_step = seen + (self.act_dim if self.option_actions else 0)
-        return self.k * per_step
+        return self.k * per_step + self.label_dim
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -152,6 +195,8 @@ class CriticConfig:
             del d["option_dims"]  # checkpoints from before the field rebuild as they were
         else:
             d["option_dims"] = list(self.option_dims)
+        if self.option_labels is None:
+            del d["option_labels"]  # checkpoints from before the field rebuild as they were
         return d
 
     @classmethod
@@ -229,9 +274,21 @@ class TwinCritic(nn.Module):
             obs = obs[..., list(cfg.option_dims)]
         lead = traj_n.shape[:-2]
         if not cfg.option_actions:
-            return obs.reshape(*lead, -1)
-        act = traj_n[..., :-1, :cfg.act_dim]
-        return torch.cat([obs.reshape(*lead, -1), act.reshape(*lead, -1)], dim=-1)
+            feats = obs.reshape(*lead, -1)
+        else:
+            act = traj_n[..., :-1, :cfg.act_dim]
+            feats = torch.cat([obs.reshape(*lead, -1), act.reshape(*lead, -1)], dim=-1)
+        if cfg.region_spec is None:
+            return feats
+        rows = self.unnormalize_obs(traj_n[..., 1:, cfg.act_dim:].detach())
+        return torch.cat([feats, label_features(label_rows(cfg.region_spec, rows))], dim=-1)
+
+    def unnormalize_obs(self, obs_n: Tensor) -> Tensor:
+        """The critic's normalized obs (..., obs_dim) -> data units (the normalizer's
+        inverse)."""
+        a = self.config.act_dim
+        lo, hi = self.normalizer.mins[a:], self.normalizer.maxs[a:]
+        return (obs_n + 1.0) * 0.5 * (hi - lo) + lo
 
     # -- values -------------------------------------------------------------------------------
     def forward(self, state: Tensor, option: Tensor, graph: GraphTensors,
@@ -250,6 +307,38 @@ class TwinCritic(nn.Module):
     def embed1(self, graph: GraphTensors) -> Tensor:
         """Formula embeddings (G, E) for Q1 only."""
         return self.encoders[0](graph)
+
+
+# -- option labels (``option_labels``) ------------------------------------------------------------
+def label_rows(spec: RegionSpec, obs: Tensor) -> Tensor:
+    """Truth (..., P) bool of obs rows (..., obs_dim) in data units: ``spec.label`` in torch,
+    on the rows' device (the same tests, in float64: boxes ``|d| <= half`` per axis, circles
+    ``|d|² <= r²``; the position is ``position_dims``, or the rows themselves when they are 2-D
+    positions)."""
+    xy = obs if obs.shape[-1] == 2 else obs[..., list(spec.position_dims)]
+    xy = xy.to(torch.float64)
+    out = []
+    for r in spec.regions:
+        d = xy - torch.as_tensor(r.center, dtype=torch.float64, device=xy.device)
+        if r.kind == "box":
+            assert r.half is not None
+            out.append((d[..., 0].abs() <= r.half[0]) & (d[..., 1].abs() <= r.half[1]))
+        else:
+            assert r.radius is not None
+            out.append((d * d).sum(-1) <= r.radius ** 2)
+    return torch.stack(out, dim=-1)
+
+
+def label_features(truth: Tensor) -> Tensor:
+    """Per-proposition features of an option's labels: truth (..., k, P) of rows 1..k ->
+    (..., 3P) float32 ``[fraction (P), first (P), last (P)]``: the fraction of the k rows where
+    p holds; (k − j + 1) / k for the first row j where it holds (1 at row 1, 1/k at row k, 0 if
+    never); 1 where it holds at row k (the module docstring says why these)."""
+    t = truth.to(torch.float32)
+    k = t.shape[-2]
+    early = torch.arange(k, 0, -1, dtype=torch.float32, device=t.device) / k  # row j: (k-j+1)/k
+    first = (t * early[:, None]).amax(dim=-2)
+    return torch.cat([t.mean(dim=-2), first, t[..., -1, :]], dim=-1)
 
 
 def make_target(critic: TwinCritic) -> TwinCritic:
