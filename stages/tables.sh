@@ -49,9 +49,10 @@ Flags:
   --starts N            seeded starts per task (default: the protocol's 10)
   --tasks N             only the first N tasks of each task file (a quick check)
   --lanes N             pipelines side by side, the seeds dealt among them, after the
-                        dataset and closure are made once (default 1: one pipeline, its
-                        rollouts --jobs at a time beside its plans; on the shared 2-core
-                        machine a tiny Table IV run took longer in 2 lanes than in 1)
+                        dataset and closure are made once (default 2, at most one per
+                        seed: the trainings, one thread each and most of a seed's time,
+                        then use both cores of a 2-core machine; --lanes 1 runs the seeds
+                        one after the other, its rollouts --jobs at a time)
   --jobs N              rollouts in parallel within a lane (default: 2 with one lane, else 1)
   --video N             mp4 of the first N episodes of each rollout (default 2; in --out)
   --dry-run             print the stage commands (one a line, on stdout) and the report's;
@@ -74,7 +75,7 @@ usage_error() { echo "tables.sh: $* (try --help)" >&2; exit 2; }
 fail() { echo "tables.sh: error: $*" >&2; exit 1; }
 
 table="" t_env="" preset=small split=test out=runs/tables results="" seeds="0 1 2" starts=10
-tasks="" lanes=1 jobs="" video=2 dry="" stage_args=()
+tasks="" lanes=2 jobs="" video=2 dry="" stage_args=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     -h|--help) usage; exit 0 ;;
