@@ -56,7 +56,7 @@ DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
 # --option-select).
 OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan",
-                     "precision": "float32"}
+                     "precision": "float32", "critic_inputs": "rows", "critic_target": "plain"}
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
@@ -101,7 +101,10 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # long-horizon baselines' execution for the env's episode limit, holding the last waypoint
 # (plan --open-loop-steps limit), is the reference code's protocol behind their published
 # figures, so those rows stand beside them too.
-DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps")
+# What the critic sees of an option and how its targets are bounded (train-critic
+# --option-labels, --clip-target) are choices inside Algorithm 1, which the paper leaves open:
+# such a row is still the paper's method, named by its label.
+DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

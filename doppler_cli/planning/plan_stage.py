@@ -42,6 +42,23 @@ PRECISIONS = ("float32", "bfloat16")
 DEFAULT_PRECISION = "float32"
 
 
+
+def critic_variant_settings(models: Any) -> dict[str, Any]:
+    """The settings entries that name a critic trained with a non-default option (issue 30's
+    ``train-critic --option-labels`` and ``--clip-target``), so a report never pools its
+    episodes with those of the default critic: ``critic_inputs: labels`` when the critic
+    reads the options' labels, ``critic_target: clipped`` when its Bellman targets were
+    clipped; ``{}`` for a default critic or a method without one (records as before)."""
+    if "critic" not in models:
+        return {}
+    critic = models["critic"]
+    out: dict[str, Any] = {}
+    if getattr(critic.config, "option_labels", None) is not None:
+        out["critic_inputs"] = "labels"
+    if (critic.training or {}).get("target_clip") is not None:
+        out["critic_target"] = "clipped"
+    return out
+
 @dataclass(frozen=True)
 class PlanSettings:
     """What ``doppler plan``'s flags set (the same names, the same defaults)."""
@@ -219,6 +236,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings["precision"] = s.precision
         # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
         method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
+        method_settings.update(critic_variant_settings(models))
 
         specs: list[EpisodeSpec] = []
         meta: dict[str, tuple[str, int]] = {}

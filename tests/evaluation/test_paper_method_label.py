@@ -39,3 +39,12 @@ def test_a_lower_precision_sampler_is_an_extra_row():
     assert method_label("doppler", settings) == "doppler (precision=bfloat16)"
     assert not paper_comparable("doppler", settings)
     assert method_label("doppler", {"m": 4, "zeta": 1.0, "precision": "float32"}) == "doppler"
+
+
+def test_a_critic_variant_is_named_and_stays_the_papers_method():
+    """A critic that reads the options' labels, or was trained on clipped targets, is
+    Algorithm 1 with another network input or target: named, beside the paper's figures."""
+    settings = {"m": 4, "zeta": 1.0, "critic_inputs": "labels", "critic_target": "clipped"}
+    assert method_label("doppler", settings) == \
+        "doppler (critic_inputs=labels, critic_target=clipped)"
+    assert paper_comparable("doppler", settings)

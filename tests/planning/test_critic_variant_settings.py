@@ -1,0 +1,23 @@
+"""A plan records which critic variant ranked its options, so the report keeps the episodes of
+a label-reading or clipped-target critic apart from the default critic's."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from doppler_cli.planning.plan_stage import critic_variant_settings
+
+
+def _critic(option_labels=None, training=None):
+    return SimpleNamespace(config=SimpleNamespace(option_labels=option_labels),
+                           training=training or {})
+
+
+def test_a_default_critic_adds_nothing():
+    assert critic_variant_settings({"critic": _critic()}) == {}
+    assert critic_variant_settings({"plan": object()}) == {}
+
+
+def test_the_variants_are_named():
+    got = critic_variant_settings({"critic": _critic({"regions": []}, {"target_clip": [-1, 1]})})
+    assert got == {"critic_inputs": "labels", "critic_target": "clipped"}
