@@ -21,12 +21,15 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from doppler_cli.artifacts.task_files import load_tasks
 from doppler_cli.errors import InputError
 
 from .checks import check_finite, check_propositions, check_seed
+
+if TYPE_CHECKING:
+    from .methods import Models
 
 __all__ = ["DEFAULT_PRECISION", "DEFAULT_STARTS", "PLAN_MODES", "PRECISIONS", "PlanJob",
            "PlanSettings", "model_paths", "plan_tasks", "prepare_plan", "task_stem"]
@@ -42,8 +45,7 @@ PRECISIONS = ("float32", "bfloat16")
 DEFAULT_PRECISION = "float32"
 
 
-
-def critic_variant_settings(models: Any) -> dict[str, Any]:
+def critic_variant_settings(models: Models) -> dict[str, Any]:
     """The settings entries that name a critic trained with a non-default option (issue 30's
     ``train-critic --option-labels`` and ``--clip-target``), so a report never pools its
     episodes with those of the default critic: ``critic_inputs: labels`` when the critic
@@ -53,11 +55,12 @@ def critic_variant_settings(models: Any) -> dict[str, Any]:
         return {}
     critic = models["critic"]
     out: dict[str, Any] = {}
-    if getattr(critic.config, "option_labels", None) is not None:
+    if critic.config.option_labels is not None:
         out["critic_inputs"] = "labels"
-    if (critic.training or {}).get("target_clip") is not None:
+    if critic.training.get("target_clip") is not None:
         out["critic_target"] = "clipped"
     return out
+
 
 @dataclass(frozen=True)
 class PlanSettings:
