@@ -9,10 +9,13 @@ its ``episodes.csv`` give the same numbers. Quantities, in % for rates:
 * ``plan_sat`` / ``roll_sat`` -- satisfaction of the planned and the rolled-out episodes;
 * ``roll_score`` -- PushT's episode score (rows whose ``score`` is defined), mean per episode.
 
-The paired reference of a row is the group of the same env, condition and split whose method
-is ``doppler`` at the paper's settings (:func:`.metrics.paper_comparable`): Algorithm 1 + 2
-as published, argmax Q1 over M = 4 diversity-guided options. Only such rows, and baselines at
-their default settings, get the paper's figure.
+The paired reference of a row is the group of the same env, condition and split that runs
+``doppler`` at the paper's settings (:func:`.metrics.paper_comparable`): Algorithm 1 + 2 as
+published, argmax Q1 over M = 4 diversity-guided options. Several groups can qualify, since a
+choice the paper leaves open (ζ, what the critic sees) keeps a row the paper's method; then the
+reference is the one labelled plainly ``doppler`` (every such choice at its default), and
+without one there is no reference, rather than an arbitrary one. Only paper-method rows, and
+baselines at their default settings, get the paper's figure.
 """
 
 from __future__ import annotations
@@ -60,6 +63,21 @@ def _est(e: Estimate | None, scale: float) -> dict[str, Any] | None:
             "seeds": e.seeds, "episodes": e.episodes}
 
 
+def _references(values: Mapping[tuple[Any, ...], Any],
+                label_of: Any) -> dict[tuple[Any, ...], tuple[Any, ...]]:
+    """(env, condition, split) -> the key of its paired reference group (module docstring)."""
+    candidates: dict[tuple[Any, ...], list[tuple[Any, ...]]] = {}
+    for k in values:
+        if k[1] == PAPER_METHOD and paper_comparable(k[1], json.loads(k[2])):
+            candidates.setdefault((k[0], k[3], k[4]), []).append(k)
+    refs = {}
+    for where, keys in candidates.items():
+        plain = [k for k in keys if label_of(k[1], json.loads(k[2])) == PAPER_METHOD]
+        if len(keys) == 1 or len(plain) == 1:
+            refs[where] = keys[0] if len(keys) == 1 else plain[0]
+    return refs
+
+
 def evidence_rows(rows: Sequence[Mapping[str, Any]],
                   paper_numbers: Any, label_of: Any) -> list[dict[str, Any]]:
     """One dict per (env, method, settings, condition, split): ``label``, ``settings``,
@@ -69,16 +87,16 @@ def evidence_rows(rows: Sequence[Mapping[str, Any]],
     one). ``paper_numbers(env, method, condition)`` gives the paper's figures,
     ``label_of(method, settings)`` the row label."""
     values = _values(rows)
-    refs = {(k[0], k[3], k[4]): v for k, v in values.items()
-            if k[1] == PAPER_METHOD and paper_comparable(k[1], json.loads(k[2]))}
+    refs = _references(values, label_of)
     out = []
     for key in sorted(values, key=lambda k: (k[0], k[1], k[2], k[3],
                                              _SPLIT_ORDER.get(k[4], 9), k[4])):
         env, method, settings_text, condition, split = key
         settings = json.loads(settings_text)
         comparable = paper_comparable(method, settings)
-        ref = refs.get((env, condition, split))
-        is_ref = comparable and method == PAPER_METHOD
+        ref_key = refs.get((env, condition, split))
+        ref = None if ref_key is None else values[ref_key]
+        is_ref = key == ref_key
         paper = paper_numbers(env, method, condition).get(split, {}) if comparable else {}
         row: dict[str, Any] = {"env": env, "method": method, "label": label_of(method, settings),
                                "settings": settings, "condition": condition, "split": split,

@@ -1,0 +1,57 @@
+"""The statistics table's paired reference: the paper's method, and only one group of it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from doppler_cli.evaluation.evidence import evidence_rows
+from doppler_cli.evaluation.metrics import method_label
+
+
+def _rows(method: str, settings: dict, failed: set[tuple[int, str, int]]) -> list[dict]:
+    """Rollout rows of 2 seeds x 2 tasks x 2 starts, satisfied except the (seed, task, start)
+    in ``failed``."""
+    return [{"env": "maze2d-medium", "method": method, "settings": json.dumps(settings),
+             "condition": "nominal", "split": "val", "seed": seed, "task": task,
+             "start": start, "mode": "rollout",
+             "verdict": "violated" if (seed, task, start) in failed else "satisfied"}
+            for seed in (0, 1) for task in ("val:0", "val:1") for start in (0, 1)]
+
+
+PLAIN = {"m": 4, "zeta": 1.0}
+LABELS = {**PLAIN, "critic_inputs": "labels"}
+ZETA = {**PLAIN, "zeta": 0.5}
+EVERY_EPISODE = {(s, t, i) for s in (0, 1) for t in ("val:0", "val:1") for i in (0, 1)}
+
+
+def _by_label(rows: list[dict]) -> dict[str, dict]:
+    out = evidence_rows(rows, lambda *_: {}, method_label)
+    return {r["label"]: r["roll_sat"] for r in out}
+
+
+def test_two_paper_method_groups_pair_with_the_plain_one() -> None:
+    # The plain doppler row fails one of seed 0's four episodes (seed rates 75 and 100 %);
+    # the label-reading critic's row and diffuser's rows are pure, so the paired differences
+    # are the per-seed rate differences averaged: (25 + 0) / 2 and (-75 - 100) / 2.
+    rows = (_rows("doppler", PLAIN, {(0, "val:0", 1)}) + _rows("doppler", LABELS, set())
+            + _rows("diffuser", {"m": 1, "zeta": 0.0}, EVERY_EPISODE))
+    cells = _by_label(rows)
+    assert set(cells) == {"doppler", "doppler (critic_inputs=labels)", "diffuser"}
+    assert cells["doppler"]["paired"] is None
+    assert cells["doppler (critic_inputs=labels)"]["paired"]["mean"] == pytest.approx(12.5)
+    assert cells["diffuser"]["paired"]["mean"] == pytest.approx(-87.5)
+
+
+def test_no_reference_when_the_paper_method_groups_are_all_variants() -> None:
+    rows = (_rows("doppler", ZETA, set()) + _rows("doppler", LABELS, set())
+            + _rows("diffuser", {"m": 1, "zeta": 0.0}, EVERY_EPISODE))
+    assert all(cell["paired"] is None for cell in _by_label(rows).values())
+
+
+def test_a_single_paper_method_variant_is_the_reference() -> None:
+    rows = _rows("doppler", ZETA, set()) + _rows("diffuser", {"m": 1, "zeta": 0.0}, EVERY_EPISODE)
+    cells = _by_label(rows)
+    assert cells["doppler (zeta=0.5)"]["paired"] is None
+    assert cells["diffuser"]["paired"]["mean"] == pytest.approx(-100.0)
