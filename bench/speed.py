@@ -21,6 +21,7 @@ the step limit: ``--max-options`` caps it (the cost per episode scales with it).
     .venv/bin/python bench/speed.py --base BASE --quick          # 16 episodes, 3 options
     .venv/bin/python bench/speed.py --base BASE --episodes 64 --max-options 5 --repeats 2
     .venv/bin/python bench/speed.py --new-flag precision=bfloat16 --quick
+    .venv/bin/python bench/speed.py --new-flag sampling_steps=8 --quick
 
 (BASE: the commit to compare against, e.g. the one before a speed change.) ``--new-flag
 KEY=VALUE`` (repeatable) compares this tree with a method setting (``plan``'s recorded
@@ -74,11 +75,15 @@ def _worker(job: dict[str, Any]) -> dict[str, Any]:
     method = get_method(job["method"])
     settings = {**method.settings(4, 1.0), **job.get("extra", {})}
     if job["kind"] == "decision":
-        numerics: Any = contextlib.nullcontext()
+        numerics = contextlib.ExitStack()
         if "precision" in settings:  # what the planner does for a recorded precision
             from doppler_cli.models.sampling import precision
 
-            numerics = precision(str(settings["precision"]))
+            numerics.enter_context(precision(str(settings["precision"])))
+        if "sampling_steps" in settings:  # likewise for recorded sampling steps
+            from doppler_cli.models.sampling import sampling_steps
+
+            numerics.enter_context(sampling_steps(int(settings["sampling_steps"])))
         from doppler_cli.ltl import parse
 
         phi = parse("~p2 U (p5 & (~p3 U p0))")

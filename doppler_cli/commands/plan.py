@@ -122,6 +122,16 @@ def _quiet_stdout() -> None:
                    "against float32 before it stands in for it. Recorded in the plan records, "
                    "so rollout replans with it too. On a CPU it is faster only for large "
                    "batches and slower for one decision (docs/experiments/speed.md).")
+@click.option("--sampling-steps", type=int, default=None,
+              help="Reverse diffusion steps per sample, K with 1 <= K <= T of the loaded "
+                   "model (default: all T). K < T runs the respaced sampler of Nichol & "
+                   "Dhariwal's Improved DDPM on the same trained model: K evenly spaced steps "
+                   "of the T (always the first and last), the posterior jumping between them, "
+                   "the network called at the original steps. Faster, and it CHANGES THE "
+                   "SAMPLES (options, and so verdicts): a run with it is a variant with its own "
+                   "report row, never the default. Applies to every method's sampler (the "
+                   "baselines' plan and policy models too). Recorded in the plan records when "
+                   "K < T, so rollout replans with it too.")
 @click.option("--replan-every", type=click.IntRange(min=1), default=None,
               help="Replan after this many executed steps (default: k, the whole option).")
 @click.option("--max-options", type=click.IntRange(min=1), default=None,
@@ -148,7 +158,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
                  option_select: str, open_loop_steps: str, precision: str,
-                 replan_every: int | None,
+                 sampling_steps: int | None, replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
                  force: bool) -> None:
@@ -179,7 +189,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
         open_loop_steps=open_loop_steps,
         replan_every=replan_every, max_options=max_options, max_steps=max_steps,
         episode_limit=episode_limit, batch=batch, seed=state().resolve_seed(seed),
-        device=device, precision=precision)
+        device=device, precision=precision, sampling_steps=sampling_steps)
     settings.check()
     set_threads(threads)
     job = prepare_plan(files, env_id, models_dir, settings)

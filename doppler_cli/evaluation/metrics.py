@@ -56,7 +56,8 @@ DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # Settings a record carries only when not at their default (plan --critic-value,
 # --option-select).
 OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan",
-                     "precision": "float32", "critic_inputs": "rows", "critic_target": "plain"}
+                     "precision": "float32", "critic_inputs": "rows", "critic_target": "plain",
+                     "sampling_steps": 0}  # 0: all T reverse steps (plan --sampling-steps)
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")

@@ -179,6 +179,31 @@ class Schedule:
         std[0] = 0.0
         return std
 
+    def respaced(self, k: int) -> tuple[Schedule, tuple[int, ...]]:
+        """The schedule of a k-step reverse chain over a subset of these T steps, and the
+        kept steps' original indices (Nichol & Dhariwal's respacing, "Improved DDPM").
+
+        The kept steps are k evenly spaced indices over 0..T-1, rounded, strictly increasing
+        and including 0 and T-1 (k = 1 keeps T-1 alone: one denoiser call on the noise). The
+        respaced schedule has ``abar'_j = abar_{t_j}`` (the noise level of the kept step
+        itself) and ``beta'_j = 1 - abar'_j / abar'_{j-1}`` (``abar'_{-1} = 1``), so its
+        posterior ``q(x_{t_{j-1}} | x_{t_j}, x0)`` jumps straight from one kept step to the
+        previous one; the network is still called with the original index ``t_j``.
+        k = T returns this schedule itself and 0..T-1.
+        """
+        n = self.n_steps
+        if not 1 <= k <= n:
+            raise ValueError(f"respacing keeps 1..{n} of the {n} steps, got {k}")
+        if k == n:
+            return self, tuple(range(n))
+        if k == 1:
+            kept = (n - 1,)
+        else:
+            kept = tuple(int(t) for t in np.round(np.linspace(0, n - 1, k)))
+        ac = self.alphas_cumprod[list(kept)]
+        betas = 1.0 - ac / np.concatenate([[1.0], ac[:-1]])
+        return Schedule.from_betas(betas), kept
+
 
 # -- the model ----------------------------------------------------------------------------------
 class OptionDiffusion(nn.Module):

@@ -49,6 +49,20 @@ returns its estimate as float32: the sample, the noise, the schedule arithmetic,
 objective (the log-determinant, the critic) and the update stay float32. It changes the
 floating-point results (more for guided samples, whose gradient goes through the denoiser), so
 a run with it is a variant to be validated, never the default.
+
+Sampling steps: the reverse loop runs all T steps of the model unless a block sets fewer with
+:func:`sampling_steps` (``plan --sampling-steps K``) or :func:`sample` is given ``steps=K``:
+then it runs K steps of the respaced schedule (:meth:`Schedule.respaced`, Nichol & Dhariwal's
+respacing: K evenly spaced steps of the T, always 0 and T-1, the posterior jumping from one
+kept step to the previous), calling the network with the kept steps' ORIGINAL indices. Every
+index the loop hands out stays an original step index: the guide's ``i`` and the callback's
+are the kept step ``t_j`` (the noise level the denoiser sees, which LTLDoG-R's regressor takes
+as its own time input), and a zeta sequence of T values is read at ``t_j``. ``off_last`` keeps
+its meaning of "no guidance for the last ``off_last`` reverse steps": it counts the steps the
+loop runs (the last ``off_last`` of the K), not original indices. ``scale_by_variance`` uses
+the respaced step's posterior variance, the noise that step adds. K = T is the default path,
+bit for bit. Fewer steps change the samples (a coarser chain of the same trained model): a
+run with them is a variant with its own row, never the default.
 """
 
 from __future__ import annotations
@@ -105,6 +119,40 @@ def precision(name: str) -> Iterator[None]:
 def current_precision() -> str:
     """The precision :func:`sample` runs its denoiser in here (float32 outside any block)."""
     return _PRECISION.get()
+
+
+# Reverse steps per sample (``plan --sampling-steps``): None = all T of the model, the exact
+# path; fewer is a variant (module docstring, Sampling steps).
+_SAMPLING_STEPS: contextvars.ContextVar[int | None] = contextvars.ContextVar(
+    "sampling_steps", default=None)
+
+
+def check_sampling_steps(k: int | None, n_steps: int | None = None) -> int | None:
+    """``k`` if it is None (all steps) or an int >= 1 (and <= ``n_steps`` when given), else
+    ValueError."""
+    if k is None:
+        return None
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"sampling steps must be an integer >= 1, got {k!r}")
+    if n_steps is not None and k > n_steps:
+        raise ValueError(f"sampling steps must be <= the model's {n_steps} diffusion steps, "
+                         f"got {k}")
+    return k
+
+
+@contextlib.contextmanager
+def sampling_steps(k: int | None) -> Iterator[None]:
+    """The reverse steps of every sampler call in the block (None: all T; restored after)."""
+    token = _SAMPLING_STEPS.set(check_sampling_steps(k))
+    try:
+        yield
+    finally:
+        _SAMPLING_STEPS.reset(token)
+
+
+def current_sampling_steps() -> int | None:
+    """The reverse steps :func:`sample` runs here (None = all T, outside any block)."""
+    return _SAMPLING_STEPS.get()
 
 
 Denoiser = Callable[..., Tensor]
@@ -265,6 +313,7 @@ def sample(
     ps_steps: int = 0,
     ps_threshold: float = 0.0,
     guide_on: str = "x0",
+    steps: int | None = None,
 ) -> Tensor:
     """M options for each start obs (B, obs_dim) (data units) -> (B, M, H, D).
 
@@ -276,7 +325,9 @@ def sample(
     until its objective exceeds ``ps_threshold``); ``scale_by_variance`` scales ``zeta_i`` by
     the step's posterior variance. ``guide_on="xt"`` (with ``n_guide_steps``) hands the guide
     the noisy ``x_i`` itself instead of the denoiser's ``x0_hat`` (LTLDoG-R's regressor is
-    trained on noisy trajectories).
+    trained on noisy trajectories). ``steps`` = K runs K respaced reverse steps instead of
+    the model's T (default: the :func:`sampling_steps` block's, else all T; module
+    docstring, Sampling steps).
     ``generator`` (on the model's device) makes the draw reproducible; a sequence of B
     generators draws start j's noise from generator j alone (a planner batching many episodes
     gets the same options for an episode whatever else is in the batch); ``normalized``
@@ -298,18 +349,33 @@ def sample(
         raise ValueError(f"guide_on must be 'x0' or 'xt' (the latter with n_guide_steps), got "
                          f"{guide_on!r}")
     cfg = model.config
-    n_steps = model.n_steps
+    k = check_sampling_steps(steps if steps is not None else current_sampling_steps(),
+                             model.n_steps)
+    sch, kept = model.schedule.respaced(k if k is not None else model.n_steps)
+    # j = 0..K-1 indexes the loop's steps (and ``sch``); kept[j] is step j's original index
+    n_steps = len(kept)
     device = model.mask.device
-    zetas = zeta_schedule(zeta, n_steps, off_last) if guide is not None else [0.0] * n_steps
+    if guide is None:
+        zetas = [0.0] * n_steps
+    elif sch is model.schedule:
+        zetas = zeta_schedule(zeta, n_steps, off_last)
+    else:  # zeta read at the original step; off for the last off_last steps the loop runs
+        per_t = zeta_schedule(zeta, model.n_steps, 0)
+        zetas = [0.0 if j < off_last else per_t[t] for j, t in enumerate(kept)]
     if scale_by_variance:
         # Diffuser's model_var: exp of the clipped posterior log-variance (step 1's at t = 0)
-        var = model.schedule.posterior_log_variance_clipped
-        zetas = [z * math.exp(float(var[i])) if z != 0.0 else 0.0 for i, z in enumerate(zetas)]
+        var = sch.posterior_log_variance_clipped
+        zetas = [z * math.exp(float(var[j])) if z != 0.0 else 0.0 for j, z in enumerate(zetas)]
     guided = any(z != 0.0 for z in zetas)
     b = start_obs.shape[0]
     n = b * m
     shape = (n, cfg.transition_dim, cfg.horizon)
-    coef1, coef2, std = model.coef1, model.coef2, model.std
+    if sch is model.schedule:
+        coef1, coef2, std = model.coef1, model.coef2, model.std
+    else:
+        coef1 = [float(c) for c in sch.posterior_mean_coef1]
+        coef2 = [float(c) for c in sch.posterior_mean_coef2]
+        std = [float(c) for c in sch.posterior_std()]
 
     native = _prefer_native_conv(model, n, device)
     predict_x0 = _denoiser(model, current_precision())
@@ -322,8 +388,9 @@ def sample(
         x = model.inpaint(_randn(shape, generator, device, b), cond)
         x0 = x
         cached: Tensor | None = None  # x0_hat of x at step i, when ps steps computed it
-        for i in reversed(range(n_steps)):
-            z = zetas[i]
+        for j in reversed(range(n_steps)):
+            i = kept[j]  # the original step index: the network's time input and the guide's
+            z = zetas[j]
             known, cached = cached, None
             if z == 0.0:
                 x0 = known if known is not None else predict_x0(x, cond, feats=feats[i])
@@ -336,15 +403,16 @@ def sample(
                 x0 = known if known is not None else predict_x0(x, cond, feats=feats[i])
                 if callback is not None:
                     callback(i, x, x0)
-                if i == 0:
+                if j == 0:
                     break
-                nxt = coef1[i] * x0 + coef2[i] * x
-                nxt.add_(_randn(shape, generator, device, b), alpha=std[i])
+                nxt = coef1[j] * x0 + coef2[j] * x
+                nxt.add_(_randn(shape, generator, device, b), alpha=std[j])
                 nxt = model.inpaint(nxt, cond)
-                # judged at step i-1, where x_{i-1} is denoised next (the reference reuses
-                # step i's time embedding for this check)
-                est = predict_x0(nxt, cond, feats=feats[i - 1])
-                need = _per_sample(guide(_view(est, b, m), i - 1), b, m) <= ps_threshold
+                # judged at the next step, where x_{i-1} is denoised next (the reference
+                # reuses step i's time embedding for this check)
+                prev = kept[j - 1]
+                est = predict_x0(nxt, cond, feats=feats[prev])
+                need = _per_sample(guide(_view(est, b, m), prev), b, m) <= ps_threshold
                 if bool(need.any()):
                     x_req = x.detach().requires_grad_(True)
                     with torch.enable_grad():
@@ -354,12 +422,12 @@ def sample(
                     for _ in range(ps_steps):
                         nxt = torch.where(need.view(n, 1, 1), model.inpaint(nxt + step, cond),
                                           nxt)
-                        est = predict_x0(nxt, cond, feats=feats[i - 1])
-                        y = _per_sample(guide(_view(est, b, m), i - 1), b, m)
+                        est = predict_x0(nxt, cond, feats=feats[prev])
+                        y = _per_sample(guide(_view(est, b, m), prev), b, m)
                         need = need & (y <= ps_threshold)
                         if not bool(need.any()):
                             break
-                cached = est  # the next step's x0_hat: x_{i-1} denoised at step i-1
+                cached = est  # the next step's x0_hat: x_{i-1} denoised at its step
                 x = nxt
                 continue
             elif n_guide_steps:
@@ -388,10 +456,10 @@ def sample(
                 x0 = x0.detach()
             if callback is not None:
                 callback(i, x, x0)
-            if i == 0:
+            if j == 0:
                 break  # Algorithm 2 returns the last x0_hat; the t = 0 posterior mean is x0_hat.
-            x = coef1[i] * x0 + coef2[i] * x
-            x.add_(_randn(shape, generator, device, b), alpha=std[i])
+            x = coef1[j] * x0 + coef2[j] * x
+            x.add_(_randn(shape, generator, device, b), alpha=std[j])
             if grad is not None:
                 x.add_(_clean_grad(grad, max_grad_norm), alpha=z)
             x = model.inpaint(x, cond)

@@ -31,8 +31,9 @@ from .checks import check_finite, check_propositions, check_seed
 if TYPE_CHECKING:
     from .methods import Models
 
-__all__ = ["DEFAULT_PRECISION", "DEFAULT_STARTS", "PLAN_MODES", "PRECISIONS", "PlanJob",
-           "PlanSettings", "model_paths", "plan_tasks", "prepare_plan", "task_stem"]
+__all__ = ["DEFAULT_PRECISION", "DEFAULT_STARTS", "PLAN_MODES", "PRECISIONS", "SAMPLED_ROLES",
+           "PlanJob", "PlanSettings", "check_sampling_steps", "model_paths", "plan_tasks",
+           "prepare_plan", "task_stem"]
 
 DEFAULT_STARTS = 10  # DESIGN §7.1: 10 seeded starts per task
 # The plan stage has one mode: options chained on the model's own predicted states (the
@@ -43,6 +44,31 @@ PLAN_MODES = ("planning",)
 # bfloat16 a floating-point variant to be validated.
 PRECISIONS = ("float32", "bfloat16")
 DEFAULT_PRECISION = "float32"
+# The model roles the methods draw from with models.sampling.sample (the option model, the
+# baselines' long-horizon plan model, the policy's chunk model): plan --sampling-steps K
+# respaces all of them, so K must fit each one's diffusion steps.
+SAMPLED_ROLES = ("diffusion", "plan", "policy")
+
+
+def check_sampling_steps(k: int | None, models: Models, *, flag: str = "--sampling-steps"
+                         ) -> int | None:
+    """The sampling steps to record for ``k`` with these models: None when ``k`` is None or
+    all T steps of every diffusion model the method samples from (:data:`SAMPLED_ROLES`; the
+    default path, bit for bit, so recorded as absent), else ``k``. InputError naming ``flag``
+    unless 1 <= k <= T of each."""
+    if k is None:
+        return None
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise InputError(f"{flag} {k!r}: expected an integer >= 1")
+    fewer = False
+    for role in SAMPLED_ROLES:
+        if role in models:
+            t = models[role].model.n_steps
+            if k > t:
+                raise InputError(f"{flag} {k}: the {role} model has {t} diffusion steps "
+                                 f"(give 1..{t})", path=str(models[role].path))
+            fewer = fewer or k < t
+    return k if fewer else None
 
 
 def critic_variant_settings(models: Models) -> dict[str, Any]:
@@ -85,6 +111,7 @@ class PlanSettings:
     seed: int = 0
     device: str = "cpu"
     precision: str = DEFAULT_PRECISION
+    sampling_steps: int | None = None  # None: all T steps of the model (the exact path)
 
     def check(self) -> None:
         """The numbers a flag may take (InputError naming the flag)."""
@@ -102,7 +129,8 @@ class PlanSettings:
                             ("--replan-every", self.replan_every),
                             ("--max-options", self.max_options),
                             ("--max-steps", self.max_steps),
-                            ("--episode-limit", self.episode_limit)):
+                            ("--episode-limit", self.episode_limit),
+                            ("--sampling-steps", self.sampling_steps)):
             if value is not None and int(value) < 1:
                 raise InputError(f"{name} must be >= 1, got {value}")
 
@@ -220,6 +248,8 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
                              "do)")
         models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
         check_propositions(props, models)
+        # K <= T of the loaded model(s); None when absent or all T (recorded as absent)
+        n_sampling = check_sampling_steps(s.sampling_steps, models)
         k = meth.horizon(models) - 1
         try:
             config = PlannerConfig(m=s.m, zeta=s.zeta, replan_every=s.replan_every,
@@ -237,6 +267,8 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings["select"] = s.option_select
         if s.precision != DEFAULT_PRECISION:  # likewise absent = float32 (the exact path)
             method_settings["precision"] = s.precision
+        if n_sampling is not None:  # likewise absent = all T steps (the exact path)
+            method_settings["sampling_steps"] = n_sampling
         # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
         method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
         method_settings.update(critic_variant_settings(models))

@@ -56,7 +56,12 @@ import torch
 
 from doppler_cli.envs.base import Env
 from doppler_cli.ltl import Formula, assignments_for, progress, verdict
-from doppler_cli.models.sampling import DEFAULT_PRECISION, check_precision, precision
+from doppler_cli.models.sampling import (
+    DEFAULT_PRECISION,
+    check_precision,
+    precision,
+    sampling_steps,
+)
 
 from .baselines.diffuser import OPEN_LOOP_STEPS
 from .methods import Decision, Method, Models
@@ -306,6 +311,8 @@ def run_chunk(
         raise ValueError(f"option selection must be one of {SELECTIONS}, got {select!r}")
     # the sampler's denoiser precision (plan --precision; absent = float32, the exact path)
     prec = check_precision(str(specs[0].settings.get("precision", DEFAULT_PRECISION)))
+    # the sampler's reverse steps (plan --sampling-steps; absent = all T, the exact path)
+    n_sampling = specs[0].settings.get("sampling_steps")
     steps_of_plan = str(specs[0].settings.get("open_loop_steps", "plan"))
     if steps_of_plan not in OPEN_LOOP_STEPS:
         raise ValueError(f"open_loop_steps must be one of {OPEN_LOOP_STEPS}, got "
@@ -346,7 +353,7 @@ def run_chunk(
         if need:
             states = np.stack([live[i].obs for i in need])
             phis = [live[i].phi for i in need]
-            with precision(prec):
+            with precision(prec), sampling_steps(n_sampling):
                 decision = method.decide(models, states, phis, specs[need[0]].settings,
                                          [live[i].gen for i in need])
             if select == "progress":

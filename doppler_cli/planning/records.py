@@ -11,7 +11,8 @@ Schema ``doppler.plan/1``::
     start          the start's sim state (full precision: rollout starts exactly there)
     seed           the planner's seed
     method         method name; settings: its settings (m, zeta, ...; precision when not
-                   float32: plan --precision, which rollout replans with)
+                   float32: plan --precision; sampling_steps when fewer than the model's
+                   T: plan --sampling-steps; rollout replans with both)
     planner        replan_every, max_steps, max_options, episode_limit, batch
     models         {role: {"path", "content_hash"}} (rollout refuses other models)
     mode           "planning"
@@ -165,6 +166,10 @@ def parse_record(rec: Mapping[str, Any], *, where: str, line: int,
         if settings["precision"] not in PRECISIONS:
             raise fail(f"settings.precision: expected one of {', '.join(PRECISIONS)}, got "
                        f"{settings['precision']!r}")
+    if isinstance(settings, dict) and "sampling_steps" in settings:
+        k = settings["sampling_steps"]
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+            raise fail(f"settings.sampling_steps: expected an integer >= 1, got {k!r}")
     steps = rec.get("steps")
     return PlanRecord(
         task=str(rec["task"]), split=str(rec.get("split", "all")), formula=formula,

@@ -1,0 +1,220 @@
+"""``plan --sampling-steps K``: the planner runs the method's sampler with the recorded K, a
+record carries it only when K < T (absent = all T, the default path), K outside 1..T is refused
+before anything is written, and the report names the row."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from doppler_cli.envs.registry import make
+from doppler_cli.errors import InputError
+from doppler_cli.evaluation.metrics import method_label, paper_comparable
+from doppler_cli.ltl import parse
+from doppler_cli.models import sampling
+from doppler_cli.planning import plan_stage
+from doppler_cli.planning.methods import Models, get_method
+from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes
+from doppler_cli.planning.records import parse_record, plan_record
+
+ENV = "maze2d-medium"
+START = np.array([1.0, 1.0, 0.0, 0.0])
+T = 4
+
+
+def _nets():
+    from doppler_cli.models.critic import CriticConfig, TwinCritic
+    from doppler_cli.models.diffusion import DiffusionConfig, build_model
+    from doppler_cli.models.normalizer import LimitsNormalizer
+
+    env = make(ENV)
+    props = tuple(env.region_spec.propositions)
+    env.close()
+    torch.manual_seed(0)
+    lo = np.array([-1, -1, 0, 0, -5, -5], np.float32)
+    hi = np.array([1, 1, 6.5, 6.5, 5, 5], np.float32)
+    cfg = DiffusionConfig(obs_dim=4, act_dim=2, horizon=8, n_diffusion_steps=T, dim=8,
+                          dim_mults=(1, 2))
+    critic = TwinCritic(CriticConfig(obs_dim=4, act_dim=2, horizon=8, propositions=props,
+                                     hidden=(16,), gnn_hidden=8, gnn_layers=1),
+                        LimitsNormalizer(lo, hi)).eval()
+    return build_model(cfg, LimitsNormalizer(lo, hi)).eval(), critic
+
+
+@pytest.fixture(scope="module")
+def models() -> Models:
+    from doppler_cli.models.checkpoint import LoadedDiffusion
+    from doppler_cli.models.critic import LoadedCritic
+
+    diffusion, critic = _nets()
+    path = Path("<random>")
+    return Models(loaded={
+        "diffusion": LoadedDiffusion(model=diffusion, env_id=ENV, env_spec={}, training={},
+                                     content_hash=None, path=path),
+        "critic": LoadedCritic(critic=critic, env_id=ENV, env_spec={}, training={},
+                               content_hash=None, path=path)})
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A run folder of the untrained nets (diffusion.pt, critic.pt) and a one-task file."""
+    from doppler_cli.models.checkpoint import diffusion_payload, save_diffusion
+    from doppler_cli.models.critic import critic_payload, save_critic
+
+    d = tmp_path_factory.mktemp("ss")
+    diffusion, critic = _nets()
+    save_diffusion(d / "diffusion.pt", diffusion_payload(
+        diffusion, env_id=ENV, env_spec={}, training={}, provenance=None))
+    save_critic(d / "critic.pt", critic_payload(
+        critic, env_id=ENV, env_spec={}, training={}, provenance=None))
+    (d / "tasks-train.txt").write_text("F p0\n", encoding="utf-8")
+    return d
+
+
+def _episode(models, settings):
+    method = get_method("doppler")
+    spec = EpisodeSpec(key="t:1#0", task="t:1", formula=parse("F p0"), start=START, seed=0,
+                       settings=settings)
+    config = PlannerConfig(max_options=2).resolve(method.horizon(models) - 1, 600)
+    env = make(ENV)
+    try:
+        (r,) = list(run_episodes([spec], method=method, models=models, config=config,
+                                 mode="planning", make_env=lambda: make(ENV),
+                                 act_dim=env.act_dim))
+        record = plan_record(r, env_id=ENV, method="doppler", models={}, planner={},
+                             split="train", start_index=0,
+                             propositions=list(env.region_spec.propositions))
+    finally:
+        env.close()
+    return r, record
+
+
+def _bytes(r) -> bytes:
+    return b"".join(np.ascontiguousarray(a).tobytes() for a in (r.obs, r.action))
+
+
+def test_the_planner_samples_with_the_recorded_steps(models, monkeypatch):
+    seen = []
+    real = get_method("doppler").propose_fn
+
+    def spy(*args):
+        seen.append(sampling.current_sampling_steps())
+        return real(*args)
+
+    monkeypatch.setattr(get_method("doppler"), "propose_fn", spy)
+    base = {"m": 2, "zeta": 1.0}
+    _episode(models, base)
+    _episode(models, {**base, "sampling_steps": 2})
+    n = len(seen) // 2
+    assert seen == [None] * n + [2] * n and n >= 1
+    assert sampling.current_sampling_steps() is None  # nothing leaks out of the planner
+
+
+def test_fewer_steps_are_deterministic_and_all_steps_are_the_default(models):
+    base = {"m": 2, "zeta": 1.0}
+    full, _ = _episode(models, base)
+    all_t, _ = _episode(models, {**base, "sampling_steps": T})
+    two, rec = _episode(models, {**base, "sampling_steps": 2})
+    two_b, _ = _episode(models, {**base, "sampling_steps": 2})
+    assert _bytes(full) == _bytes(all_t)
+    assert _bytes(two) == _bytes(two_b) and _bytes(two) != _bytes(full)
+    assert parse_record(rec, where="p.jsonl", line=1).settings["sampling_steps"] == 2
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, "8", True])
+def test_a_plan_record_of_bad_sampling_steps_is_refused_at_its_line(models, bad):
+    _, rec = _episode(models, {"m": 2, "zeta": 1.0})
+    rec["settings"]["sampling_steps"] = bad
+    with pytest.raises(InputError, match="settings.sampling_steps") as err:
+        parse_record(rec, where="p.jsonl", line=3)
+    assert "p.jsonl" in str(err.value) and "3" in str(err.value)
+
+
+def test_plan_settings_default_to_all_steps_and_check_the_flag(models):
+    assert plan_stage.PlanSettings().sampling_steps is None
+    plan_stage.PlanSettings(sampling_steps=3).check()
+    with pytest.raises(InputError, match="--sampling-steps"):
+        plan_stage.PlanSettings(sampling_steps=0).check()
+    assert plan_stage.check_sampling_steps(None, models) is None
+    assert plan_stage.check_sampling_steps(T, models) is None  # all T: recorded as absent
+    assert plan_stage.check_sampling_steps(2, models) == 2
+    with pytest.raises(InputError, match=f"--sampling-steps {T + 1}: the diffusion model has "
+                                         f"{T} diffusion steps"):
+        plan_stage.check_sampling_steps(T + 1, models)
+
+
+def _plan(run_cli, run_dir: Path, out: Path, *flags):
+    return run_cli("plan", "--ltl-file", run_dir / "tasks-train.txt", "--env", ENV,
+                   "--models", run_dir, "--starts", 1, "--max-options", 1, "--seed", 0,
+                   "--threads", 1, "-o", out, *flags)
+
+
+def _settings(path: Path) -> dict:
+    lines = path.read_text(encoding="utf-8").splitlines()
+    (rec,) = [json.loads(x) for x in lines if json.loads(x).get("schema") == "doppler.plan/1"]
+    return rec["settings"]
+
+
+def test_plan_records_sampling_steps_only_when_fewer_than_t(run_cli, run_dir, tmp_path):
+    for flags, want in (((), None), (("--sampling-steps", T), None),
+                        (("--sampling-steps", 2), 2)):
+        out = tmp_path / f"p{len(flags)}{want}.jsonl"
+        r = _plan(run_cli, run_dir, out, *flags)
+        assert r.code == 0, r.err
+        settings = _settings(out)
+        assert settings.get("sampling_steps") == want
+        if want is None:
+            assert "sampling_steps" not in settings
+            assert method_label("doppler", settings) == "doppler"
+        else:
+            assert method_label("doppler", settings) == "doppler (sampling_steps=2)"
+            assert not paper_comparable("doppler", settings)
+
+
+@pytest.mark.parametrize("k", [0, T + 1])
+def test_plan_refuses_sampling_steps_outside_1_to_t(run_cli, run_dir, tmp_path, k):
+    out = tmp_path / "p.jsonl"
+    r = _plan(run_cli, run_dir, out, "--sampling-steps", k)
+    assert r.code == 2 and "--sampling-steps" in r.err, r.err
+    assert r.err.strip().count("\n") == 0 and "Traceback" not in r.err
+    assert not out.exists() and r.out == ""
+
+
+def test_the_report_names_a_fewer_steps_row_apart_from_the_paper():
+    settings = {"m": 4, "zeta": 1.0, "sampling_steps": 8}
+    assert method_label("doppler", settings) == "doppler (sampling_steps=8)"
+    assert not paper_comparable("doppler", settings)
+    assert method_label("doppler", {"m": 4, "zeta": 1.0}) == "doppler"
+
+
+def test_rollout_replans_with_the_records_steps_and_refuses_too_many(run_cli, run_dir,
+                                                                     tmp_path, monkeypatch):
+    plans = tmp_path / "p.jsonl"
+    assert _plan(run_cli, run_dir, plans, "--sampling-steps", 2).code == 0
+    seen = []
+    real = get_method("doppler").propose_fn
+
+    def spy(*args):
+        seen.append(sampling.current_sampling_steps())
+        return real(*args)
+
+    monkeypatch.setattr(get_method("doppler"), "propose_fn", spy)
+    r = run_cli("rollout", plans, "-o", tmp_path / "r.zarr", "--threads", 1)
+    assert r.code == 0, r.err
+    assert seen and set(seen) == {2}
+    # a record asking for more steps than its model has: refused, nothing written
+    lines = plans.read_text(encoding="utf-8").splitlines()
+    recs = [json.loads(x) for x in lines]
+    for rec in recs:
+        if rec.get("schema") == "doppler.plan/1":
+            rec["settings"]["sampling_steps"] = T + 1
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("".join(json.dumps(x) + "\n" for x in recs), encoding="utf-8")
+    r = run_cli("rollout", bad, "-o", tmp_path / "bad.zarr", "--threads", 1)
+    assert r.code == 2 and "sampling_steps" in r.err, r.err
+    assert r.err.strip().count("\n") == 0 and "Traceback" not in r.err
+    assert not (tmp_path / "bad.zarr").exists()
