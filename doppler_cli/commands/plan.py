@@ -147,7 +147,9 @@ def _quiet_stdout() -> None:
 @click.option("--batch", type=click.IntRange(min=1), default=64, show_default=True,
               help="Episodes planned together: one sampler call and one critic call per "
                    "step for all of them. Each episode draws its noise from its own "
-                   "generator, so --batch changes speed, not results.")
+                   "generator, so --batch changes speed, not the random draws; batched "
+                   "network kernels round differently at another batch size, so keep --batch "
+                   "(and the task set) for byte-identical output.")
 @device_options
 @seed_option
 @click.option("-o", "--output", default="-", show_default=True,
