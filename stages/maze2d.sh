@@ -30,11 +30,13 @@ declare -gA PLAN_MODEL_FLAGS=([tiny]="--cross-episodes"
   [paper]="--cross-episodes --n-diffusion-steps 256 --batch-size 512 --steps 125000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# Maze2d-medium's critic trains 12,000 steps at the small preset, twice train-critic's default:
-# the walks still open at the 50-option limit fell from 28 to 13 of 200 on seed 0, and three
-# seeds satisfy 92.3 / 91.7 % of the train / test tasks (paper 90.2 / 89.6; BENCHMARKS.md,
-# Table I). Maze2d-large was not measured at 12,000 steps and keeps the default.
-declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000")
+# Maze2d-medium's critic at the small preset, both chosen on validation episodes
+# (BENCHMARKS.md, "Which run chose each setting"): 12,000 training steps, twice train-critic's
+# default, and --option-labels, the option's region labels beside its rows as the critic's
+# input (Algorithm 1 unchanged; the report labels its rows critic_inputs=labels).
+# --critic-flags "--steps 12000" trains the rows-only critic of the official code instead.
+# Maze2d-large keeps train-critic's defaults until its own validation runs choose.
+declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000 --option-labels")
 # tiny: short episodes (4 options) with the perturbation inside them, so a smoke run is quick.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -123,6 +123,9 @@ Flags (each overrides the preset's value):
   --collect-steps N           steps of non-expert data to collect
   --diffusion-steps N         training steps of the diffusion models (options, plan, policy)
   --critic-steps N            training steps of the option critic
+  --critic-flags "FLAGS"      train-critic's flags instead of the domain's preset table
+                              (CRITIC_FLAGS), e.g. "--steps 12000" for a critic that reads an
+                              option's rows only where the table adds --option-labels
   --lr-schedule constant|cosine
                               learning-rate schedule of the diffusion models and the critic
                               (default: the trainers' constant); cosine decays the rate to 0
@@ -184,7 +187,11 @@ pl_role_flags() {
   fi
   # The regressor has no schedule flag; every other trainer takes --lr-schedule.
   [[ -z "${lr_schedule:-}" || $role == regressor ]] || steps+=(--lr-schedule "$lr_schedule")
-  read -ra extra <<< "$(pl_value "$table")"
+  if [[ $role == critic && -n "${critic_flags+set}" ]]; then
+    read -ra extra <<< "$critic_flags"
+  else
+    read -ra extra <<< "$(pl_value "$table")"
+  fi
   case "$role" in
     plan) PL_FLAGS=("${steps[@]}" "${extra[@]}") ;;
     *) PL_FLAGS=("${extra[@]}" "${steps[@]}") ;;
@@ -240,6 +247,7 @@ pl_parse_flags() {
   collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
   lr_schedule="" force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}"
   pl_dry="" pl_report=1 pl_results_list="" pl_data_only=0
+  unset critic_flags
   while [[ $# -gt 0 ]]; do
     case "$1" in
       -h|--help) pipeline_usage; exit 0 ;;
@@ -252,8 +260,8 @@ pl_parse_flags() {
     local flag=$1
     case "$flag" in
       --preset|--out|--env|--seeds|--starts|--tasks|--methods|--collect-steps|\
-      --diffusion-steps|--critic-steps|--lr-schedule|--video|--jobs|--threads|--splits|\
-      --results-list) ;;
+      --diffusion-steps|--critic-steps|--critic-flags|--lr-schedule|--video|--jobs|--threads|\
+      --splits|--results-list) ;;
       --control-noise) [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] ||
         pl_usage_error "--control-noise is not a flag of ${PIPELINE_NAME}" ;;
       *) pl_usage_error "unknown argument '$flag'" ;;
@@ -271,6 +279,7 @@ pl_parse_flags() {
       --collect-steps) collect_steps=$value ;;
       --diffusion-steps) diffusion_steps=$value ;;
       --critic-steps) critic_steps=$value ;;
+      --critic-flags) critic_flags=$value ;;
       --lr-schedule) lr_schedule=$value ;;
       --video) video=$value ;;
       --jobs) jobs=$value ;;

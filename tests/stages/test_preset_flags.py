@@ -158,3 +158,26 @@ def test_a_stage_scripts_own_table_sets_the_training_steps(tmp_path, script, arg
     cmd = commands(log, stage)[-1]
     assert "--horizon" not in cmd  # the option model, not the plan model or the policy
     assert last_value(cmd, "--steps") == want
+
+
+def maze_critic(tmp_path: Path, *extra: str) -> list[str]:
+    """train-critic's arguments of maze2d.sh's pipeline, Maze2d-medium at the small preset."""
+    log = run_to_critic(tmp_path, ROOT / "stages" / "maze2d.sh", "--preset", "small",
+                        "--env", "maze2d-medium", "--out", tmp_path / "out", *extra)
+    (critic,) = commands(log, "train-critic")
+    return critic
+
+
+def test_the_maze_critic_reads_option_labels_unless_the_critic_flags_replace_the_table(
+        tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    table = maze_critic(tmp_path / "a")
+    assert "--option-labels" in table and last_value(table, "--steps") == "12000"
+    rows_only = maze_critic(tmp_path / "b", "--critic-flags", "--steps 12000")
+    assert "--option-labels" not in rows_only and last_value(rows_only, "--steps") == "12000"
+
+
+def test_critic_steps_still_override_the_critic_flags(tmp_path):
+    critic = maze_critic(tmp_path, "--critic-flags", "--steps 12000", "--critic-steps", "30")
+    assert last_value(critic, "--steps") == "30" and "--option-labels" not in critic
