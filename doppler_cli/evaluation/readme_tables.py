@@ -9,7 +9,9 @@ Each table of README.md sits between two markers naming its results folder::
 and is rendered from ``docs/results/<name>/summary.json`` (its ``statistics`` rows, written by
 ``doppler report``): per row the method's label, condition and split, rollout and planning
 satisfaction as mean with the 95% task-bootstrap interval, the paper's figure and the verdict
-(above / level / below: DESIGN §7), only where the row runs the paper's method.
+(above / level / below: DESIGN §7), only where the row runs the paper's method; and, where some
+row was rolled out on the same episodes as the plain ``doppler`` row, its paired rollout
+difference to it with that difference's interval.
 
     python -m doppler_cli.evaluation.readme_tables            # exit 1 when README.md drifts
     python -m doppler_cli.evaluation.readme_tables --write    # rewrite the marked blocks
@@ -44,6 +46,10 @@ def _paper(q: Mapping[str, Any] | None, digits: int) -> str:
     return f"{q['paper']:.{digits}f} ({q.get('verdict') or '–'})"
 
 
+def _signed(q: Mapping[str, Any]) -> str:
+    return f"{q['mean']:+.1f} [{q['ci_low']:+.1f}, {q['ci_high']:+.1f}]"
+
+
 def render_table(summary: Mapping[str, Any]) -> str:
     """The markdown table of one results folder's ``summary.json``."""
     rows = summary.get("statistics") or []
@@ -52,6 +58,9 @@ def render_table(summary: Mapping[str, Any]) -> str:
             "paper (verdict)", "planning sat. % [95% CI]", "paper (verdict)"]
     if score:
         head += ["score [95% CI]", "paper (verdict)"]
+    paired = any((r.get("roll_sat") or {}).get("paired") for r in rows)
+    if paired:
+        head += ["rollout Δ vs `doppler` [95% CI]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     order = sorted(rows, key=lambda r: (r["env"], not r.get("paper_method"), r["label"],
                                         _CONDITION_ORDER.get(r["condition"], 9),
@@ -67,6 +76,9 @@ def render_table(summary: Mapping[str, Any]) -> str:
                  _cell(r.get("plan_sat"), 1), _paper(r.get("plan_sat"), 1)]
         if score:
             cells += [_cell(r.get("roll_score"), 3), _paper(r.get("roll_score"), 3)]
+        if paired:
+            pair = (r.get("roll_sat") or {}).get("paired")
+            cells.append(_signed(pair) if pair else "")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -39,6 +39,17 @@ def test_table_shows_interval_paper_and_verdict() -> None:
     assert "88.0 (below)" in lines[3]
 
 
+def test_a_paired_difference_gets_its_own_column_only_when_there_is_one() -> None:
+    assert "Δ" not in render_table(SUMMARY)
+    rows = [dict(r) for r in SUMMARY["statistics"]]
+    rows[0]["roll_sat"] = {**rows[0]["roll_sat"],
+                           "paired": {"mean": -41.25, "ci_low": -50.0, "ci_high": -30.5}}
+    lines = render_table({"statistics": rows}).splitlines()
+    assert lines[0].endswith("| rollout Δ vs `doppler` [95% CI] |")
+    doppler, iid = lines[2], lines[3]
+    assert doppler.endswith("|  |") and iid.endswith("| -41.2 [-50.0, -30.5] |")
+
+
 def test_update_fills_marked_blocks_only(tmp_path: Path) -> None:
     (tmp_path / "t1").mkdir()
     (tmp_path / "t1" / "summary.json").write_text(json.dumps(SUMMARY))
