@@ -25,6 +25,9 @@ row:
     the radius; the simulator keeps the centre out of the walls, so an executed path is never
     "inside" one).
 
+* With ``--data-windows H``, a reference row: the dataset's own H-row windows [action, obs]
+  from the same start rows, executed as plans the same way (GivenPlans): the tracking error
+  and wall contact of a plan model that samples exactly the data's motion.
 * With ``--tasks FILE``: the satisfaction the issue gates on. ``doppler plan`` and ``doppler
   rollout`` as libraries (``plan_stage.plan_tasks``, ``rollout_stage.rollout_stream``) run the
   ``diffuser`` method on the tasks of FILE from ``--starts`` seeded starts each, with a
@@ -36,7 +39,7 @@ Deterministic for a given ``--seed`` (the start rows and every sampler seed deri
 Progress on stderr, the markdown table on stdout.
 
     .venv/bin/python bench/trackability.py --dataset DATA.zarr \\
-        --checkpoint A/plan.pt --checkpoint B/plan.pt --plans 100
+        --checkpoint A/plan.pt --checkpoint B/plan.pt --plans 100 --data-windows 256
     .venv/bin/python bench/trackability.py --dataset DATA.zarr --checkpoint RUN/plan.pt \\
         --tasks tasks-validation.txt --starts 10
 """
@@ -207,9 +210,9 @@ def execute_open_loop(method: Method, models: Models, env_id: str, sim_starts: n
 
 
 # -- inputs --------------------------------------------------------------------------------------
-def dataset_starts(path: str, n: int, seed: int) -> tuple[str, np.ndarray]:
-    """The env id of a collected dataset and the sim states of ``n`` seeded distinct rows
-    (sorted by row)."""
+def dataset_starts(path: str, n: int, seed: int) -> tuple[str, np.ndarray, np.ndarray]:
+    """The env id of a collected dataset, ``n`` seeded distinct rows of it (sorted) and their
+    sim states."""
     from doppler_cli.artifacts import open_dataset
 
     with open_dataset(path) as ds:
@@ -223,13 +226,46 @@ def dataset_starts(path: str, n: int, seed: int) -> tuple[str, np.ndarray]:
             raise InputError(f"--plans {n}: the dataset has {total} rows", path=path)
         rows = np.sort(np.random.default_rng(seed).choice(total, size=n, replace=False))
         starts = np.asarray(sim[:], dtype=np.float64)[rows]
-    return env_id, starts
+    return env_id, rows, starts
+
+
+def dataset_windows(path: str, rows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """The dataset's own ``horizon``-row windows [action, obs] from ``rows`` (those whose
+    window fits before the data's end) as plans (N, H, D), and the kept rows."""
+    from doppler_cli.artifacts import open_dataset
+
+    with open_dataset(path) as ds:
+        obs = np.asarray(ds["data/obs"][:], dtype=np.float64)
+        act = np.asarray(ds["data/action"][:], dtype=np.float64)
+    kept = np.asarray([r for r in rows if r + horizon <= len(obs)], dtype=np.int64)
+    idx = kept[:, None] + np.arange(horizon)
+    return np.concatenate([act[idx], obs[idx]], axis=-1), kept
+
+
+def path_metrics(env_id: str, plans: np.ndarray, reached: np.ndarray, act_dim: int,
+                 position_channels: Sequence[int]) -> dict[str, Any]:
+    """Wall-free rate, tracking errors and wall contact (module docstring) of plans (N, H, D)
+    and the obs (N, H, obs_dim) reached executing them; ``position_channels`` index the
+    [action, obs] row."""
+    from doppler_cli.envs.registry import make
+
+    planned_pos = plans[..., list(position_channels)]
+    reached_pos = reached[..., [c - act_dim for c in position_channels]]
+    env = make(env_id)
+    try:
+        wall_free = plan_wall_free(env, planned_pos)
+        contact = executed_wall_contact(env, reached_pos, _ball_radius(env_id))
+    finally:
+        env.close()
+    err_mean, err_end = tracking_errors(planned_pos, reached_pos)
+    return {"plans": len(plans), "wall_free": float(wall_free.mean()),
+            "track_err_mean": float(err_mean.mean()), "track_err_end": float(err_end.mean()),
+            "wall_contact": float(contact.mean())}
 
 
 def measure(checkpoint: str, env_id: str, sim_starts: np.ndarray, *, seed: int,
             batch: int = 64, method: str = "diffuser") -> dict[str, Any]:
     """The table row of one plan checkpoint (module docstring) for these start states."""
-    from doppler_cli.envs.registry import make
     from doppler_cli.planning.methods import load_models
 
     with tempfile.TemporaryDirectory(prefix="trackability-") as tmp:
@@ -240,23 +276,27 @@ def measure(checkpoint: str, env_id: str, sim_starts: np.ndarray, *, seed: int,
     t0 = time.perf_counter()
     plans, reached = execute_open_loop(get_method(method), models, env_id, sim_starts,
                                        seed=seed, batch=batch)
-    pos_obs = [c - cfg.act_dim for c in cfg.position_channels]
-    planned_pos = plans[..., [cfg.act_dim + c for c in pos_obs]]
-    reached_pos = reached[..., pos_obs]
-    env = make(env_id)
-    try:
-        radius = _ball_radius(env_id)
-        wall_free = plan_wall_free(env, planned_pos)
-        contact = executed_wall_contact(env, reached_pos, radius)
-    finally:
-        env.close()
-    err_mean, err_end = tracking_errors(planned_pos, reached_pos)
     training = loaded.training
     return {"checkpoint": checkpoint, "windows_seen": windows_seen(training),
             "steps": int(training["steps"]), "batch": int(training["batch_size"]),
-            "H": int(cfg.horizon), "T": int(cfg.n_diffusion_steps), "plans": len(plans),
-            "wall_free": float(wall_free.mean()), "track_err_mean": float(err_mean.mean()),
-            "track_err_end": float(err_end.mean()), "wall_contact": float(contact.mean()),
+            "H": int(cfg.horizon), "T": int(cfg.n_diffusion_steps),
+            **path_metrics(env_id, plans, reached, cfg.act_dim, cfg.position_channels),
+            "seconds": time.perf_counter() - t0}
+
+
+def measure_data_windows(dataset: str, env_id: str, rows: np.ndarray, sim_starts: np.ndarray,
+                         horizon: int, *, seed: int, batch: int = 64) -> dict[str, Any]:
+    """The reference row: the dataset's own windows of ``horizon`` rows from the same start
+    rows (``sim_starts`` their sim states), executed as plans the same way: what a plan model
+    that samples the data's own motion would score (Maze2d: positions are obs dims 0, 1)."""
+    t0 = time.perf_counter()
+    plans, kept = dataset_windows(dataset, rows, horizon)
+    sims = np.asarray(sim_starts)[np.isin(rows, kept)]
+    act_dim = plans.shape[-1] - sims.shape[-1]
+    plans, reached = execute_open_loop(GivenPlans(plans), Models(loaded={}), env_id, sims,
+                                       seed=seed, batch=batch)
+    return {"checkpoint": f"dataset windows ({horizon} rows)", "H": horizon,
+            **path_metrics(env_id, plans, reached, act_dim, (act_dim, act_dim + 1)),
             "seconds": time.perf_counter() - t0}
 
 
@@ -315,9 +355,11 @@ SAT_COLUMNS = [("episodes", "episodes", ""), ("planning sat", "plan_sat", ".1%")
 
 
 def table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The markdown table of measured rows (satisfaction columns when every row has them)."""
-    cols = COLUMNS + (SAT_COLUMNS if rows and all("plan_sat" in r for r in rows) else [])
-    return _bench_table()(list(rows), cols)
+    """The markdown table of measured rows (satisfaction columns when a row has them; a
+    value a row lacks, e.g. the dataset windows' training, is left blank)."""
+    cols = COLUMNS + (SAT_COLUMNS if any("plan_sat" in r for r in rows) else [])
+    shown = [{k: format(r[k], f) if k in r else "" for _, k, f in cols} for r in rows]
+    return _bench_table()(shown, [(h, k, "") for h, k, _ in cols])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -331,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="start rows and sampler seeds")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--batch", type=int, default=64, help="episodes advanced together")
+    ap.add_argument("--data-windows", type=int, metavar="H",
+                    help="also a reference row: the dataset's own H-row windows from the same "
+                         "starts, executed as plans")
     ap.add_argument("--tasks", help="task file: also planning / rollout satisfaction")
     ap.add_argument("--starts", type=int, default=10, help="seeded starts per task (--tasks)")
     ap.add_argument("--open-loop-steps", choices=("plan", "limit"), default="plan",
@@ -338,8 +383,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        env_id, starts = dataset_starts(args.dataset, args.plans, args.seed)
+        env_id, start_rows, starts = dataset_starts(args.dataset, args.plans, args.seed)
         _ball_radius(env_id)
+        if args.data_windows is not None and args.data_windows < 2:
+            raise InputError(f"--data-windows must be >= 2 rows, got {args.data_windows}")
         rows = []
         for ck in args.checkpoint:
             _log(f"{ck}: {args.plans} plans ...")
@@ -352,6 +399,11 @@ def main(argv: list[str] | None = None) -> int:
                                         seed=args.seed, batch=args.batch,
                                         open_loop_steps=args.open_loop_steps))
             rows.append(row)
+        if args.data_windows:
+            _log(f"dataset windows of {args.data_windows} rows ...")
+            rows.append(measure_data_windows(args.dataset, env_id, start_rows, starts,
+                                             args.data_windows, seed=args.seed,
+                                             batch=args.batch))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -125,7 +125,7 @@ def test_a_plan_through_a_wall_is_not_wall_free_and_its_execution_meets_the_wall
 
 
 def test_sampled_plans_start_at_their_episodes_start_states(tiny):
-    env_id, sims = B.dataset_starts(str(tiny["data"]), 5, seed=3)
+    env_id, _, sims = B.dataset_starts(str(tiny["data"]), 5, seed=3)
     models = load_models(tiny["ck"][0].parent, ("plan",), env_id=env_id)
     plans, reached = B.execute_open_loop(get_method("diffuser"), models, env_id, sims,
                                          seed=0, batch=2)  # three chunks
@@ -136,7 +136,7 @@ def test_sampled_plans_start_at_their_episodes_start_states(tiny):
 
 def test_the_table_has_one_row_per_checkpoint_and_is_deterministic(tiny, capsys):
     argv = ["--dataset", str(tiny["data"]), "--plans", "3", "--seed", "1",
-            "--tasks", str(tiny["tasks"]), "--starts", "1"]
+            "--tasks", str(tiny["tasks"]), "--starts", "1", "--data-windows", str(H)]
     for ck in tiny["ck"]:
         argv += ["--checkpoint", str(ck)]
     assert B.main(argv) == 0
@@ -148,6 +148,11 @@ def test_the_table_has_one_row_per_checkpoint_and_is_deterministic(tiny, capsys)
         assert cells[1] == f"{steps * BATCH:,d}" and cells[2] == str(steps)
         assert cells[4:7] == [str(H), "8", "3"]  # H, the tiny preset's T, plans
         assert cells[11] == "1"  # one task x one start
+    data = [line for line in out.splitlines() if "dataset windows" in line]
+    assert len(data) == 1
+    cells = [c.strip() for c in data[0].strip("|").split("|")]
+    # no training; the data's own motion never enters a wall
+    assert cells[1:4] == ["", "", ""] and cells[4] == str(H) and cells[7] == "100.0%"
     assert B.main(argv) == 0
     assert capsys.readouterr().out == out
 
