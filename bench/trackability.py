@@ -26,8 +26,10 @@ row:
     "inside" one).
 
 * With ``--data-windows H``, a reference row: the dataset's own H-row windows [action, obs]
-  from the same start rows, executed as plans the same way (GivenPlans): the tracking error
-  and wall contact of a plan model that samples exactly the data's motion.
+  from the same start rows (those whose window stays inside one stretch the plan model's
+  training windows may span, never across a reset), executed as plans the same way
+  (GivenPlans): the tracking error and wall contact of a plan model that samples exactly the
+  data's motion.
 * With ``--tasks FILE``: the satisfaction the issue gates on. ``doppler plan`` and ``doppler
   rollout`` as libraries (``plan_stage.plan_tasks``, ``rollout_stage.rollout_stream``) run the
   ``diffuser`` method on the tasks of FILE from ``--starts`` seeded starts each, with a
@@ -230,14 +232,22 @@ def dataset_starts(path: str, n: int, seed: int) -> tuple[str, np.ndarray, np.nd
 
 
 def dataset_windows(path: str, rows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-    """The dataset's own ``horizon``-row windows [action, obs] from ``rows`` (those whose
-    window fits before the data's end) as plans (N, H, D), and the kept rows."""
+    """The dataset's own ``horizon``-row windows [action, obs] from ``rows`` as plans
+    (N, H, D), and the kept rows: those whose window ends inside the stretch that holds its
+    start, cut where the plan model's training windows are (``TrainingData.window_ends``:
+    the continuous stretches of a chained collector, else the episodes), so no window jumps
+    across a reset."""
     from doppler_cli.artifacts import open_dataset
+    from doppler_cli.learn.data import load_training_data
 
+    data = load_training_data(path)
+    ends = data.window_ends(cross_episodes=data.chained)
     with open_dataset(path) as ds:
         obs = np.asarray(ds["data/obs"][:], dtype=np.float64)
         act = np.asarray(ds["data/action"][:], dtype=np.float64)
-    kept = np.asarray([r for r in rows if r + horizon <= len(obs)], dtype=np.int64)
+    rows = np.asarray(rows, dtype=np.int64)
+    stop = ends[np.minimum(np.searchsorted(ends, rows, side="right"), len(ends) - 1)]
+    kept = rows[rows + horizon <= stop]
     idx = kept[:, None] + np.arange(horizon)
     return np.concatenate([act[idx], obs[idx]], axis=-1), kept
 
@@ -291,6 +301,9 @@ def measure_data_windows(dataset: str, env_id: str, rows: np.ndarray, sim_starts
     that samples the data's own motion would score (Maze2d: positions are obs dims 0, 1)."""
     t0 = time.perf_counter()
     plans, kept = dataset_windows(dataset, rows, horizon)
+    if not len(kept):
+        raise InputError(f"--data-windows {horizon}: no start row's window fits in its "
+                         "stretch of the data", path=dataset)
     sims = np.asarray(sim_starts)[np.isin(rows, kept)]
     act_dim = plans.shape[-1] - sims.shape[-1]
     plans, reached = execute_open_loop(GivenPlans(plans), Models(loaded={}), env_id, sims,

@@ -162,3 +162,26 @@ def test_too_many_plans_is_a_one_line_input_error(tiny, capsys):
                  "--plans", str(10 ** 9)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--plans" in err[0]
+
+
+def test_data_windows_never_span_a_cut_between_unconnected_episodes(tiny, tmp_path):
+    from doppler_cli.artifacts import open_dataset, write_dataset
+
+    with open_dataset(tiny["data"]) as ds:
+        attrs, arrays = dict(ds.attrs), ds.load_all()
+    ends = np.asarray(arrays["meta/episode_ends"], np.int64)
+    n = int(ends[-1])
+    assert len(ends) >= 2  # some cut for a window to straddle
+    rows = np.arange(n - H + 1)
+    # The collector chains its episodes: every window inside the data is the data's motion.
+    _, kept = B.dataset_windows(str(tiny["data"]), rows, H)
+    assert kept.tolist() == rows.tolist()
+    # Declared not chained: the episodes are unconnected, a window must end in its own one.
+    attrs["collector"] = {**attrs["collector"], "chain": False}
+    write_dataset(tmp_path / "unchained.zarr", arrays, attrs)
+    plans, kept = B.dataset_windows(str(tmp_path / "unchained.zarr"), rows, H)
+    own_end = {r: int(ends[ends > r][0]) for r in rows}
+    want = [r for r in rows if r + H <= own_end[r]]
+    assert kept.tolist() == want and len(want) < len(rows)
+    np.testing.assert_array_equal(plans[:, :, 2:], arrays["data/obs"][np.asarray(want)[:, None]
+                                                                      + np.arange(H)])
