@@ -59,7 +59,8 @@ index the loop hands out stays an original step index: the guide's ``i`` and the
 are the kept step ``t_j`` (the noise level the denoiser sees, which LTLDoG-R's regressor takes
 as its own time input), and a zeta sequence of T values is read at ``t_j``. ``off_last`` keeps
 its meaning of "no guidance for the last ``off_last`` reverse steps": it counts the steps the
-loop runs (the last ``off_last`` of the K), not original indices. ``scale_by_variance`` uses
+loop runs (the last ``off_last`` of the K), not original indices, so K <= ``off_last`` leaves
+no guided step. ``scale_by_variance`` uses
 the respaced step's posterior variance, the noise that step adds. K = T is the default path,
 bit for bit. Fewer steps change the samples (a coarser chain of the same trained model): a
 run with them is a variant with its own row, never the default.

@@ -32,8 +32,8 @@ if TYPE_CHECKING:
     from .methods import Models
 
 __all__ = ["DEFAULT_PRECISION", "DEFAULT_STARTS", "PLAN_MODES", "PRECISIONS", "SAMPLED_ROLES",
-           "PlanJob", "PlanSettings", "check_sampling_steps", "model_paths", "plan_tasks",
-           "prepare_plan", "task_stem"]
+           "PlanJob", "PlanSettings", "model_paths", "plan_tasks", "prepare_plan",
+           "sampling_steps_setting", "task_stem"]
 
 DEFAULT_STARTS = 10  # DESIGN §7.1: 10 seeded starts per task
 # The plan stage has one mode: options chained on the model's own predicted states (the
@@ -50,12 +50,13 @@ DEFAULT_PRECISION = "float32"
 SAMPLED_ROLES = ("diffusion", "plan", "policy")
 
 
-def check_sampling_steps(k: int | None, models: Models, *, flag: str = "--sampling-steps"
-                         ) -> int | None:
-    """The sampling steps to record for ``k`` with these models: None when ``k`` is None or
-    all T steps of every diffusion model the method samples from (:data:`SAMPLED_ROLES`; the
-    default path, bit for bit, so recorded as absent), else ``k``. InputError naming ``flag``
-    unless 1 <= k <= T of each."""
+def sampling_steps_setting(k: int | None, models: Models, *,
+                           flag: str = "--sampling-steps") -> int | None:
+    """The ``sampling_steps`` setting to record for ``k`` with these models: None when ``k``
+    is None or all T steps of every diffusion model the method samples from
+    (:data:`SAMPLED_ROLES`; the default path, bit for bit, so recorded as absent), else ``k``.
+    InputError naming ``flag`` unless 1 <= k <= T of each (the sampler's own check,
+    ``models.sampling.check_sampling_steps``, raises ValueError and knows one model)."""
     if k is None:
         return None
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -249,7 +250,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
         models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
         check_propositions(props, models)
         # K <= T of the loaded model(s); None when absent or all T (recorded as absent)
-        n_sampling = check_sampling_steps(s.sampling_steps, models)
+        n_sampling = sampling_steps_setting(s.sampling_steps, models)
         k = meth.horizon(models) - 1
         try:
             config = PlannerConfig(m=s.m, zeta=s.zeta, replan_every=s.replan_every,

@@ -29,7 +29,7 @@ from doppler_cli.runtime import StopSignals
 from .baselines.diffuser import open_loop_steps_setting
 from .methods import Method, Models, get_method, load_models
 from .perturb import PerturbConfig
-from .plan_stage import check_sampling_steps
+from .plan_stage import sampling_steps_setting
 from .planner import (
     DEFAULT_MAX_OPTIONS,
     EpisodeResult,
@@ -114,7 +114,7 @@ def setup_from_record(record: PlanRecord, *, models_dir: str | None, device: str
     models = load_models(models_dir, method.requires, env_id=record.env, device=device,
                          paths=paths, expect=expect)
     # plan --sampling-steps: the record's K must fit the models it replans with
-    check_sampling_steps(record.settings.get("sampling_steps"), models,
+    sampling_steps_setting(record.settings.get("sampling_steps"), models,
                          flag="settings of the plan record: sampling_steps")
     k = method.horizon(models) - 1
     try:

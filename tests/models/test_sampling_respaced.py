@@ -206,3 +206,56 @@ def test_posterior_sampling_steps_judge_at_the_next_kept_step():
            steps=k)
     assert seen and set(seen) <= set(kept)
     assert kept[0] in seen  # the check at step j looks at x_{t_{j-1}} with t_{j-1}'s index
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_the_loop_takes_the_posterior_between_kept_steps(k, monkeypatch):
+    """A K-step chain with a fixed denoiser against DDPM's posterior written out from the
+    definition: from x_{t_j} to x_{t_{j-1}} with abar' = abar at the kept steps, mean
+    ``beta' sqrt(abar'_{j-1}) / (1 - abar'_j) x0 + (1 - abar'_{j-1}) sqrt(1 - beta') /
+    (1 - abar'_j) x_t`` and variance ``beta' (1 - abar'_{j-1}) / (1 - abar'_j)``."""
+    from doppler_cli.models.sampling import _randn
+
+    model = _model()
+    m, b = 3, START.shape[0]
+
+    def denoise(x_t, cond, t=None, feats=None):
+        return model.inpaint((0.5 * x_t + 0.1).clamp(-1.0, 1.0), cond)
+
+    monkeypatch.setattr(model, "predict_x0", denoise)
+    got = sample(model, START, m, generator=_gens(), normalized=True, steps=k)
+
+    _, kept = model.schedule.respaced(k)
+    ac = model.schedule.alphas_cumprod[list(kept)]
+    prev = np.concatenate([[1.0], ac[:-1]])
+    cfg = model.config
+    shape = (b * m, cfg.transition_dim, cfg.horizon)
+    gens = _gens()
+    cond = model.start_condition(START).repeat_interleave(m, dim=0)
+    x = model.inpaint(_randn(shape, gens, torch.device("cpu"), b), cond)
+    for j in reversed(range(k)):
+        x0 = denoise(x, cond)
+        if j == 0:
+            break
+        beta = 1.0 - ac[j] / prev[j]
+        mean = (beta * np.sqrt(prev[j]) / (1.0 - ac[j]) * x0
+                + (1.0 - prev[j]) * np.sqrt(1.0 - beta) / (1.0 - ac[j]) * x)
+        std = np.sqrt(beta * (1.0 - prev[j]) / (1.0 - ac[j]))
+        x = model.inpaint(mean + std * _randn(shape, gens, torch.device("cpu"), b), cond)
+    want = x0.view(b, m, cfg.transition_dim, cfg.horizon).transpose(2, 3)
+    torch.testing.assert_close(got, want.float(), atol=1e-5, rtol=1e-5)
+
+
+def test_no_more_steps_than_off_last_leaves_no_guided_step():
+    model = _model()
+    seen: list[int] = []
+
+    def guide(x0, i):
+        seen.append(i)
+        return x0.sum(dim=(2, 3))
+
+    guided = sample(model, START, 2, guide=guide, zeta=0.1, off_last=2, generator=_gens(),
+                    steps=2)
+    assert seen == []
+    plain = sample(model, START, 2, generator=_gens(), steps=2)
+    assert guided.numpy().tobytes() == plain.numpy().tobytes()

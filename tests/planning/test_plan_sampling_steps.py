@@ -97,8 +97,10 @@ def _bytes(r) -> bytes:
     return b"".join(np.ascontiguousarray(a).tobytes() for a in (r.obs, r.action))
 
 
-def test_the_planner_samples_with_the_recorded_steps(models, monkeypatch):
-    seen = []
+@pytest.fixture
+def steps_seen(monkeypatch) -> list[int | None]:
+    """The sampling steps in force at each of doppler's proposals (the planner's block)."""
+    seen: list[int | None] = []
     real = get_method("doppler").propose_fn
 
     def spy(*args):
@@ -106,11 +108,15 @@ def test_the_planner_samples_with_the_recorded_steps(models, monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(get_method("doppler"), "propose_fn", spy)
+    return seen
+
+
+def test_the_planner_samples_with_the_recorded_steps(models, steps_seen):
     base = {"m": 2, "zeta": 1.0}
     _episode(models, base)
     _episode(models, {**base, "sampling_steps": 2})
-    n = len(seen) // 2
-    assert seen == [None] * n + [2] * n and n >= 1
+    n = len(steps_seen) // 2
+    assert steps_seen == [None] * n + [2] * n and n >= 1
     assert sampling.current_sampling_steps() is None  # nothing leaks out of the planner
 
 
@@ -139,12 +145,12 @@ def test_plan_settings_default_to_all_steps_and_check_the_flag(models):
     plan_stage.PlanSettings(sampling_steps=3).check()
     with pytest.raises(InputError, match="--sampling-steps"):
         plan_stage.PlanSettings(sampling_steps=0).check()
-    assert plan_stage.check_sampling_steps(None, models) is None
-    assert plan_stage.check_sampling_steps(T, models) is None  # all T: recorded as absent
-    assert plan_stage.check_sampling_steps(2, models) == 2
+    assert plan_stage.sampling_steps_setting(None, models) is None
+    assert plan_stage.sampling_steps_setting(T, models) is None  # all T: recorded as absent
+    assert plan_stage.sampling_steps_setting(2, models) == 2
     with pytest.raises(InputError, match=f"--sampling-steps {T + 1}: the diffusion model has "
                                          f"{T} diffusion steps"):
-        plan_stage.check_sampling_steps(T + 1, models)
+        plan_stage.sampling_steps_setting(T + 1, models)
 
 
 def _plan(run_cli, run_dir: Path, out: Path, *flags):
@@ -192,20 +198,13 @@ def test_the_report_names_a_fewer_steps_row_apart_from_the_paper():
 
 
 def test_rollout_replans_with_the_records_steps_and_refuses_too_many(run_cli, run_dir,
-                                                                     tmp_path, monkeypatch):
+                                                                     tmp_path, steps_seen):
     plans = tmp_path / "p.jsonl"
     assert _plan(run_cli, run_dir, plans, "--sampling-steps", 2).code == 0
-    seen = []
-    real = get_method("doppler").propose_fn
-
-    def spy(*args):
-        seen.append(sampling.current_sampling_steps())
-        return real(*args)
-
-    monkeypatch.setattr(get_method("doppler"), "propose_fn", spy)
+    steps_seen.clear()  # plan's own proposals
     r = run_cli("rollout", plans, "-o", tmp_path / "r.zarr", "--threads", 1)
     assert r.code == 0, r.err
-    assert seen and set(seen) == {2}
+    assert steps_seen and set(steps_seen) == {2}
     # a record asking for more steps than its model has: refused, nothing written
     lines = plans.read_text(encoding="utf-8").splitlines()
     recs = [json.loads(x) for x in lines]
