@@ -55,3 +55,13 @@ def test_a_single_paper_method_variant_is_the_reference() -> None:
     cells = _by_label(rows)
     assert cells["doppler (zeta=0.5)"]["paired"] is None
     assert cells["diffuser"]["paired"]["mean"] == pytest.approx(-100.0)
+
+
+def test_two_groups_both_labelled_plainly_leave_no_reference() -> None:
+    # The same label for two settings (a default spelled out): neither is the one plain row.
+    spelled = {**PLAIN, "precision": "float32"}
+    rows = (_rows("doppler", PLAIN, set()) + _rows("doppler", spelled, {(0, "val:0", 1)})
+            + _rows("diffuser", {"m": 1, "zeta": 0.0}, EVERY_EPISODE))
+    out = evidence_rows(rows, lambda *_: {}, method_label)
+    assert [r["label"] for r in out].count("doppler") == 2
+    assert all(r["roll_sat"]["paired"] is None for r in out)
