@@ -10,8 +10,8 @@ and is rendered from ``docs/results/<name>/summary.json`` (its ``statistics`` ro
 ``doppler report``): per row the method's label, condition and split, rollout and planning
 satisfaction as mean with the 95% task-bootstrap interval, the paper's figure and the verdict
 (above / level / below: DESIGN §7), only where the row runs the paper's method; and, where some
-row was rolled out on the same episodes as the plain ``doppler`` row, its paired rollout
-difference to it with that difference's interval.
+row was rolled out on the same episodes as the report's reference row (the paper's method:
+:mod:`.evidence`), its paired rollout difference to it with that difference's interval.
 
     python -m doppler_cli.evaluation.readme_tables            # exit 1 when README.md drifts
     python -m doppler_cli.evaluation.readme_tables --write    # rewrite the marked blocks
@@ -60,7 +60,7 @@ def render_table(summary: Mapping[str, Any]) -> str:
         head += ["score [95% CI]", "paper (verdict)"]
     paired = any((r.get("roll_sat") or {}).get("paired") for r in rows)
     if paired:
-        head += ["rollout Δ vs `doppler` [95% CI]"]
+        head += ["paired rollout Δ [95% CI]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     order = sorted(rows, key=lambda r: (r["env"], not r.get("paper_method"), r["label"],
                                         _CONDITION_ORDER.get(r["condition"], 9),

@@ -45,7 +45,7 @@ def test_a_paired_difference_gets_its_own_column_only_when_there_is_one() -> Non
     rows[0]["roll_sat"] = {**rows[0]["roll_sat"],
                            "paired": {"mean": -41.25, "ci_low": -50.0, "ci_high": -30.5}}
     lines = render_table({"statistics": rows}).splitlines()
-    assert lines[0].endswith("| rollout Δ vs `doppler` [95% CI] |")
+    assert lines[0].endswith("| paired rollout Δ [95% CI] |")
     doppler, iid = lines[2], lines[3]
     assert doppler.endswith("|  |") and iid.endswith("| -41.2 [-50.0, -30.5] |")
 
