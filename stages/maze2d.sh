@@ -30,13 +30,13 @@ declare -gA PLAN_MODEL_FLAGS=([tiny]="--cross-episodes"
   [paper]="--cross-episodes --n-diffusion-steps 256 --batch-size 512 --steps 125000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# Maze2d-medium's critic at the small preset, both chosen on validation episodes
+# The Maze2d critic at the small preset, chosen on each maze's validation episodes
 # (BENCHMARKS.md, "Which run chose each setting"): 12,000 training steps, twice train-critic's
 # default, and --option-labels, the option's region labels beside its rows as the critic's
 # input (Algorithm 1 unchanged; the report labels its rows critic_inputs=labels).
 # --critic-flags "--steps 12000" trains the rows-only critic of the official code instead.
-# Maze2d-large keeps train-critic's defaults until its own validation runs choose.
-declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000 --option-labels")
+declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000 --option-labels"
+                          [maze2d-large/small]="--steps 12000 --option-labels")
 # tiny: short episodes (4 options) with the perturbation inside them, so a smoke run is quick.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -133,9 +133,9 @@ def test_cluster_train_job_passes_the_pipeline_flags(tmp_path):
 
 
 # The stage scripts' own tables: PushT's small preset trains the option model 30k steps
-# and Maze2d-medium's and the office's small presets train the critic 12,000 steps
+# and both mazes' and the office's small presets train the critic 12,000 steps
 # (BENCHMARKS.md, "Which run chose each setting"); --diffusion-steps / --critic-steps
-# still override them, and the other rooms, mazes and presets keep the subcommand's schedule.
+# still override them, and the other rooms and presets keep the subcommand's schedule.
 OWN_TABLES = [
     ("pusht.sh", ["--preset", "small"], "train-diffusion", "30000"),
     ("pusht.sh", ["--preset", "small", "--diffusion-steps", "40"], "train-diffusion", "40"),
@@ -143,7 +143,7 @@ OWN_TABLES = [
     ("maze2d.sh", ["--preset", "small", "--env", "maze2d-medium"], "train-critic", "12000"),
     ("maze2d.sh", ["--preset", "small", "--env", "maze2d-medium", "--critic-steps", "40"],
      "train-critic", "40"),
-    ("maze2d.sh", ["--preset", "small", "--env", "maze2d-large"], "train-critic", None),
+    ("maze2d.sh", ["--preset", "small", "--env", "maze2d-large"], "train-critic", "12000"),
     ("maze2d.sh", ["--preset", "tiny", "--env", "maze2d-medium"], "train-critic", None),
     ("quadruped.sh", ["--preset", "small", "--env", "quadruped-office"], "train-critic",
      "12000"),
@@ -160,10 +160,10 @@ def test_a_stage_scripts_own_table_sets_the_training_steps(tmp_path, script, arg
     assert last_value(cmd, "--steps") == want
 
 
-def maze_critic(tmp_path: Path, *extra: str) -> list[str]:
-    """train-critic's arguments of maze2d.sh's pipeline, Maze2d-medium at the small preset."""
+def maze_critic(tmp_path: Path, *extra: str, env: str = "maze2d-medium") -> list[str]:
+    """train-critic's arguments of maze2d.sh's pipeline for ENV at the small preset."""
     log = run_to_critic(tmp_path, ROOT / "stages" / "maze2d.sh", "--preset", "small",
-                        "--env", "maze2d-medium", "--out", tmp_path / "out", *extra)
+                        "--env", env, "--out", tmp_path / "out", *extra)
     (critic,) = commands(log, "train-critic")
     return critic
 
@@ -176,6 +176,11 @@ def test_the_maze_critic_reads_option_labels_unless_the_critic_flags_replace_the
     assert "--option-labels" in table and last_value(table, "--steps") == "12000"
     rows_only = maze_critic(tmp_path / "b", "--critic-flags", "--steps 12000")
     assert "--option-labels" not in rows_only and last_value(rows_only, "--steps") == "12000"
+
+
+def test_the_large_maze_critic_is_chosen_the_same_way(tmp_path):
+    critic = maze_critic(tmp_path, env="maze2d-large")
+    assert "--option-labels" in critic and last_value(critic, "--steps") == "12000"
 
 
 def test_critic_steps_still_override_the_critic_flags(tmp_path):
