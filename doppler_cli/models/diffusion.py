@@ -179,6 +179,13 @@ class Schedule:
         std[0] = 0.0
         return std
 
+    def reverse_coefficients(self) -> tuple[list[float], list[float], list[float]]:
+        """The reverse loop's per-step ``coef1``, ``coef2`` and noise std as Python floats
+        (scalar * tensor needs no device scalar per step)."""
+        return ([float(c) for c in self.posterior_mean_coef1],
+                [float(c) for c in self.posterior_mean_coef2],
+                [float(c) for c in self.posterior_std()])
+
     def respaced(self, k: int) -> tuple[Schedule, tuple[int, ...]]:
         """The schedule of a k-step reverse chain over a subset of these T steps, and the
         kept steps' original indices (Nichol & Dhariwal's respacing, "Improved DDPM").
@@ -237,10 +244,7 @@ class OptionDiffusion(nn.Module):
         mask = torch.zeros(1, config.transition_dim, config.horizon, dtype=torch.bool)
         mask[0, list(config.cond_channels), 0] = True
         self.register_buffer("mask", mask)
-        # Python floats for the reverse loop: scalar * tensor needs no device scalar per step.
-        self.coef1 = [float(c) for c in sch.posterior_mean_coef1]
-        self.coef2 = [float(c) for c in sch.posterior_mean_coef2]
-        self.std = [float(c) for c in sch.posterior_std()]
+        self.coef1, self.coef2, self.std = sch.reverse_coefficients()
 
     # -- units and layout ---------------------------------------------------------------------
     @property

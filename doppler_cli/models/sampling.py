@@ -358,8 +358,6 @@ def sample(
     device = model.mask.device
     if guide is None:
         zetas = [0.0] * n_steps
-    elif sch is model.schedule:
-        zetas = zeta_schedule(zeta, n_steps, off_last)
     else:  # zeta read at the original step; off for the last off_last steps the loop runs
         per_t = zeta_schedule(zeta, model.n_steps, 0)
         zetas = [0.0 if j < off_last else per_t[t] for j, t in enumerate(kept)]
@@ -371,12 +369,9 @@ def sample(
     b = start_obs.shape[0]
     n = b * m
     shape = (n, cfg.transition_dim, cfg.horizon)
-    if sch is model.schedule:
-        coef1, coef2, std = model.coef1, model.coef2, model.std
-    else:
-        coef1 = [float(c) for c in sch.posterior_mean_coef1]
-        coef2 = [float(c) for c in sch.posterior_mean_coef2]
-        std = [float(c) for c in sch.posterior_std()]
+    # the model caches its own schedule's; a respaced one is computed here
+    coef1, coef2, std = ((model.coef1, model.coef2, model.std) if sch is model.schedule
+                         else sch.reverse_coefficients())
 
     native = _prefer_native_conv(model, n, device)
     predict_x0 = _denoiser(model, current_precision())
