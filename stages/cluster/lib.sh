@@ -22,6 +22,8 @@ cl_load() {
   DOPPLER=${DOPPLER:-doppler}
   command -v "$DOPPLER" >/dev/null 2>&1 || cl_die "no doppler command ('$DOPPLER')"
   data="$OUT/data" closure="$OUT/closure.json"
+  # submit.sh --critic-flags: train-critic's flags instead of the domain's CRITIC_FLAGS table
+  if [[ -n "${CRITIC_FLAGS_SET:-}" ]]; then critic_flags=$CRITIC_FLAGS_GIVEN; fi
   export DOPPLER
 }
 

@@ -21,6 +21,8 @@
 #   --preset tiny|small|paper, --out DIR, --seeds "0 1 2", --methods "M ..."|all, --tasks N,
 #   --starts N, --collect-steps N, --diffusion-steps N, --critic-steps N, --video N,
 #   --no-perturb, --control-noise X (quadruped)   as in stages/DOMAIN.sh --help
+#   --critic-flags "FLAGS"   train-critic's flags instead of the domain's CRITIC_FLAGS table,
+#                        as in stages/DOMAIN.sh --help (e.g. "--steps 12000": rows only)
 #   --collect-shards N   collect array size (default 8)
 #   --rollout-shards N   tasks of each rollout array (default 32; at most the stream's chunks:
 #                        ceil(tasks x starts / --rollout-batch))
@@ -46,12 +48,12 @@ here="$root/stages/cluster"
 usage_error() { echo "submit.sh: $* (try --help)" >&2; exit 2; }
 
 domain="" c_env="" c_preset=small c_out="" c_seeds="0" c_methods="" c_tasks="" c_starts=""
-c_collect="" c_dsteps="" c_csteps="" c_video=2 c_perturb=1 c_noise=""
+c_collect="" c_dsteps="" c_csteps="" c_video=2 c_perturb=1 c_noise="" c_cflags=()
 collect_shards=8 rollout_shards=32 rollout_batch=64 nodes=1 gpus=1 device=auto c_threads=""
 local_mode="" local_jobs=1 dry=0 sbatch_args=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
-    -h|--help) sed -n '2,42p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,43p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     --local) local_mode=1; shift; continue ;;
     --dry-run) dry=1; shift; continue ;;
     --no-perturb) c_perturb=0; shift; continue ;;
@@ -63,6 +65,7 @@ while [[ $# -gt 0 ]]; do
     --seeds) c_seeds=$2 ;; --methods) c_methods=$2 ;; --tasks) c_tasks=$2 ;;
     --starts) c_starts=$2 ;; --collect-steps) c_collect=$2 ;; --diffusion-steps) c_dsteps=$2 ;;
     --critic-steps) c_csteps=$2 ;; --video) c_video=$2 ;; --control-noise) c_noise=$2 ;;
+    --critic-flags) c_cflags=(--critic-flags "$2") ;;
     --collect-shards) collect_shards=$2 ;; --rollout-shards) rollout_shards=$2 ;;
     --rollout-batch) rollout_batch=$2 ;; --nodes) nodes=$2 ;; --gpus) gpus=$2 ;;
     --device) device=$2 ;; --threads) c_threads=$2 ;; --local-jobs) local_jobs=$2 ;;
@@ -94,6 +97,7 @@ for pair in "tasks:$c_tasks" "starts:$c_starts" "methods:$c_methods" "collect-st
   [[ -n "${pair#*:}" ]] && wrapper_args+=("--${pair%%:*}" "${pair#*:}")
 done
 (( c_perturb )) || wrapper_args+=(--no-perturb)
+wrapper_args+=("${c_cflags[@]}")
 PIPELINE_NAME="cluster/submit.sh ($domain)"
 pl_parse_flags "${wrapper_args[@]}"
 threads=$c_threads
@@ -144,7 +148,8 @@ cfg="$out/cluster.env"
             "TASKS=$tasks" "RUN_STARTS=$starts" "RUN_COLLECT_STEPS=$collect_steps" \
             "COLLECT_SHARDS=$collect_shards" "ROLLOUT_SHARDS=$rollout_shards" \
             "ROLLOUT_BATCH=$rollout_batch" "DIFFUSION_STEPS=$diffusion_steps" \
-            "CRITIC_STEPS=$critic_steps" "VIDEO=$video" "PERTURB=$perturb" \
+            "CRITIC_STEPS=$critic_steps" "CRITIC_FLAGS_SET=${critic_flags+1}" \
+            "CRITIC_FLAGS_GIVEN=${critic_flags:-}" "VIDEO=$video" "PERTURB=$perturb" \
             "CONTROL_NOISE=$control_noise" "NPROC=$(( gpus > 0 ? gpus : 1 ))" \
             "DEVICE=$device" "THREADS=${threads}"; do
     printf '%s=%q\n' "${kv%%=*}" "${kv#*=}"

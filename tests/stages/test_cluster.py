@@ -102,3 +102,30 @@ def test_dry_run_maps_the_paper_protocol(tmp_path):
     assert deps == [f"J{i}" for i in range(4, 40)] and lines[-1].endswith("report.sbatch")
     assert all("--partition gpu" in x for x in lines)
     assert "models: diffusion critic plan regressor" in r.err
+
+
+def _critic_flags_of_a_train_job(tmp_path, *extra):
+    """The flags train.sbatch's critic training gets: submit.sh --dry-run writes the run's
+    cluster.env, then the job's own cl_load and pl_role_flags read it back."""
+    out = tmp_path / "c"
+    r = run(["bash", SUBMIT, "--dry-run", "--domain", "maze2d", "--env", "maze2d-medium",
+             "--preset", "small", "--out", out, "--methods", "doppler", *extra])
+    assert r.code == 0, r.err
+    script = (f'export CLUSTER_CONFIG="{out}/cluster.env" DOPPLER_ROOT="{ROOT}" '
+              f'DOPPLER="{ROOT}/.venv/bin/doppler"; source "{ROOT}/stages/cluster/lib.sh"; '
+              'cl_load; pl_role_flags critic "$DIFFUSION_STEPS" "$CRITIC_STEPS"; '
+              'echo "${PL_FLAGS[*]}"')
+    r = run(["bash", "-c", script])
+    assert r.code == 0, r.err
+    return r.out.strip()
+
+
+def test_critic_flags_reach_the_train_job(tmp_path):
+    """Without --critic-flags the job trains maze2d's preset critic (CRITIC_FLAGS: rows and
+    labels, 12,000 steps); with them, exactly the given flags, as stages/maze2d.sh does."""
+    assert _critic_flags_of_a_train_job(tmp_path) == "--steps 12000 --option-labels"
+    assert _critic_flags_of_a_train_job(
+        tmp_path, "--critic-flags", "--steps 12000") == "--steps 12000"
+    flags = _critic_flags_of_a_train_job(tmp_path, "--critic-flags", "--steps 500",
+                                         "--critic-steps", "30")
+    assert flags == "--steps 500 --steps 30"  # --critic-steps still has the last word
