@@ -7,56 +7,21 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
+from untrained_models import ENV, T, loaded_models, nets, plan_episode
+from untrained_models import trajectory_bytes as _bytes
 
-from doppler_cli.envs.registry import make
 from doppler_cli.errors import InputError
 from doppler_cli.evaluation.metrics import method_label, paper_comparable
-from doppler_cli.ltl import parse
 from doppler_cli.models import sampling
 from doppler_cli.planning import plan_stage
 from doppler_cli.planning.methods import Models, get_method
-from doppler_cli.planning.planner import EpisodeSpec, PlannerConfig, run_episodes
-from doppler_cli.planning.records import parse_record, plan_record
-
-ENV = "maze2d-medium"
-START = np.array([1.0, 1.0, 0.0, 0.0])
-T = 4
-
-
-def _nets():
-    from doppler_cli.models.critic import CriticConfig, TwinCritic
-    from doppler_cli.models.diffusion import DiffusionConfig, build_model
-    from doppler_cli.models.normalizer import LimitsNormalizer
-
-    env = make(ENV)
-    props = tuple(env.region_spec.propositions)
-    env.close()
-    torch.manual_seed(0)
-    lo = np.array([-1, -1, 0, 0, -5, -5], np.float32)
-    hi = np.array([1, 1, 6.5, 6.5, 5, 5], np.float32)
-    cfg = DiffusionConfig(obs_dim=4, act_dim=2, horizon=8, n_diffusion_steps=T, dim=8,
-                          dim_mults=(1, 2))
-    critic = TwinCritic(CriticConfig(obs_dim=4, act_dim=2, horizon=8, propositions=props,
-                                     hidden=(16,), gnn_hidden=8, gnn_layers=1),
-                        LimitsNormalizer(lo, hi)).eval()
-    return build_model(cfg, LimitsNormalizer(lo, hi)).eval(), critic
+from doppler_cli.planning.records import parse_record
 
 
 @pytest.fixture(scope="module")
 def models() -> Models:
-    from doppler_cli.models.checkpoint import LoadedDiffusion
-    from doppler_cli.models.critic import LoadedCritic
-
-    diffusion, critic = _nets()
-    path = Path("<random>")
-    return Models(loaded={
-        "diffusion": LoadedDiffusion(model=diffusion, env_id=ENV, env_spec={}, training={},
-                                     content_hash=None, path=path),
-        "critic": LoadedCritic(critic=critic, env_id=ENV, env_spec={}, training={},
-                               content_hash=None, path=path)})
+    return loaded_models()
 
 
 @pytest.fixture(scope="module")
@@ -66,35 +31,13 @@ def run_dir(tmp_path_factory) -> Path:
     from doppler_cli.models.critic import critic_payload, save_critic
 
     d = tmp_path_factory.mktemp("ss")
-    diffusion, critic = _nets()
+    diffusion, critic = nets()
     save_diffusion(d / "diffusion.pt", diffusion_payload(
         diffusion, env_id=ENV, env_spec={}, training={}, provenance=None))
     save_critic(d / "critic.pt", critic_payload(
         critic, env_id=ENV, env_spec={}, training={}, provenance=None))
     (d / "tasks-train.txt").write_text("F p0\n", encoding="utf-8")
     return d
-
-
-def _episode(models, settings):
-    method = get_method("doppler")
-    spec = EpisodeSpec(key="t:1#0", task="t:1", formula=parse("F p0"), start=START, seed=0,
-                       settings=settings)
-    config = PlannerConfig(max_options=2).resolve(method.horizon(models) - 1, 600)
-    env = make(ENV)
-    try:
-        (r,) = list(run_episodes([spec], method=method, models=models, config=config,
-                                 mode="planning", make_env=lambda: make(ENV),
-                                 act_dim=env.act_dim))
-        record = plan_record(r, env_id=ENV, method="doppler", models={}, planner={},
-                             split="train", start_index=0,
-                             propositions=list(env.region_spec.propositions))
-    finally:
-        env.close()
-    return r, record
-
-
-def _bytes(r) -> bytes:
-    return b"".join(np.ascontiguousarray(a).tobytes() for a in (r.obs, r.action))
 
 
 @pytest.fixture
@@ -113,8 +56,8 @@ def steps_seen(monkeypatch) -> list[int | None]:
 
 def test_the_planner_samples_with_the_recorded_steps(models, steps_seen):
     base = {"m": 2, "zeta": 1.0}
-    _episode(models, base)
-    _episode(models, {**base, "sampling_steps": 2})
+    plan_episode(models, base)
+    plan_episode(models, {**base, "sampling_steps": 2})
     n = len(steps_seen) // 2
     assert steps_seen == [None] * n + [2] * n and n >= 1
     assert sampling.current_sampling_steps() is None  # nothing leaks out of the planner
@@ -122,10 +65,10 @@ def test_the_planner_samples_with_the_recorded_steps(models, steps_seen):
 
 def test_fewer_steps_are_deterministic_and_all_steps_are_the_default(models):
     base = {"m": 2, "zeta": 1.0}
-    full, _ = _episode(models, base)
-    all_t, _ = _episode(models, {**base, "sampling_steps": T})
-    two, rec = _episode(models, {**base, "sampling_steps": 2})
-    two_b, _ = _episode(models, {**base, "sampling_steps": 2})
+    full, _ = plan_episode(models, base)
+    all_t, _ = plan_episode(models, {**base, "sampling_steps": T})
+    two, rec = plan_episode(models, {**base, "sampling_steps": 2})
+    two_b, _ = plan_episode(models, {**base, "sampling_steps": 2})
     assert _bytes(full) == _bytes(all_t)
     assert _bytes(two) == _bytes(two_b) and _bytes(two) != _bytes(full)
     assert parse_record(rec, where="p.jsonl", line=1).settings["sampling_steps"] == 2
@@ -133,7 +76,7 @@ def test_fewer_steps_are_deterministic_and_all_steps_are_the_default(models):
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, "8", True])
 def test_a_plan_record_of_bad_sampling_steps_is_refused_at_its_line(models, bad):
-    _, rec = _episode(models, {"m": 2, "zeta": 1.0})
+    _, rec = plan_episode(models, {"m": 2, "zeta": 1.0})
     rec["settings"]["sampling_steps"] = bad
     with pytest.raises(InputError, match="settings.sampling_steps") as err:
         parse_record(rec, where="p.jsonl", line=3)
