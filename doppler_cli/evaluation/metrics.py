@@ -57,7 +57,8 @@ DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # --option-select).
 OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan",
                      "precision": "float32", "critic_inputs": "rows", "critic_target": "plain",
-                     "sampling_steps": 0}  # 0: all T reverse steps (plan --sampling-steps)
+                     "sampling_steps": 0,  # 0: all T reverse steps (plan --sampling-steps)
+                     "inpaint": "obs"}  # the option model's start conditioning
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
          "replans", "perturbations")
@@ -104,8 +105,10 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # figures, so those rows stand beside them too.
 # What the critic sees of an option and how its targets are bounded (train-critic
 # --option-labels, --clip-target) are choices inside Algorithm 1, which the paper leaves open:
-# such a row is still the paper's method, named by its label.
-DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target")
+# such a row is still the paper's method, named by its label. So is what of the start state
+# the option model is conditioned on (train-diffusion --inpaint: the full obs, or the position
+# only as in the official code): the paper says "conditioned on s_0" and leaves it open.
+DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target", "inpaint")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

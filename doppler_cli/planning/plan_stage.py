@@ -89,6 +89,18 @@ def critic_variant_settings(models: Models) -> dict[str, Any]:
     return out
 
 
+def option_model_variant_settings(models: Models) -> dict[str, Any]:
+    """The settings entry that names an option model trained with a non-default start
+    conditioning (``train-diffusion --inpaint position``: the official code's, which fixes the
+    start position and leaves the velocity to the model), so a report never pools its episodes
+    with those of the default model (the full start obs inpainted): ``inpaint: position``;
+    ``{}`` for the default or a method without an option model (records as before)."""
+    if "diffusion" not in models:
+        return {}
+    inpaint = getattr(models["diffusion"].model.config, "inpaint", "obs")
+    return {} if inpaint == "obs" else {"inpaint": inpaint}
+
+
 @dataclass(frozen=True)
 class PlanSettings:
     """What ``doppler plan``'s flags set (the same names, the same defaults)."""
@@ -273,6 +285,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
         # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
         method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
         method_settings.update(critic_variant_settings(models))
+        method_settings.update(option_model_variant_settings(models))
 
         specs: list[EpisodeSpec] = []
         meta: dict[str, tuple[str, int]] = {}

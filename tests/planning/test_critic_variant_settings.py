@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from doppler_cli.planning.plan_stage import critic_variant_settings
+from doppler_cli.evaluation.metrics import method_label, paper_comparable
+from doppler_cli.planning.plan_stage import critic_variant_settings, option_model_variant_settings
 
 
 def _critic(option_labels=None, training=None):
@@ -21,3 +22,18 @@ def test_a_default_critic_adds_nothing():
 def test_the_variants_are_named():
     got = critic_variant_settings({"critic": _critic({"regions": []}, {"target_clip": [-1, 1]})})
     assert got == {"critic_inputs": "labels", "critic_target": "clipped"}
+
+
+def _option_model(inpaint):
+    return SimpleNamespace(model=SimpleNamespace(config=SimpleNamespace(inpaint=inpaint)))
+
+
+def test_an_option_model_conditioned_on_the_start_position_only_is_named():
+    assert option_model_variant_settings({"diffusion": _option_model("obs")}) == {}
+    assert option_model_variant_settings({"critic": _critic()}) == {}
+    settings = {"m": 4, "zeta": 0.0,
+                **option_model_variant_settings({"diffusion": _option_model("position")})}
+    assert settings["inpaint"] == "position"
+    assert method_label("doppler-iid", settings) == "doppler-iid (inpaint=position)"
+    # the paper leaves open what of s_0 conditions the options: still the paper's ablation row
+    assert paper_comparable("doppler-iid", settings)
