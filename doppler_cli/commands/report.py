@@ -23,6 +23,11 @@ from doppler_cli.commands._options import force_option
 @click.option("--paper", is_flag=True,
               help="Add the paper's figures (Tables I-IV) in a column and as diamonds on the "
                    "satisfaction bars.")
+@click.option("--reference", default=None, metavar="LABEL",
+              help="Take the paired differences (same task, start and seed) against the row "
+                   "labelled LABEL, e.g. 'doppler-iid (critic_inputs=labels)', instead of the "
+                   "paper's method (default: the row that runs doppler as published). Give it "
+                   "again with --episodes to regenerate such a report.")
 @click.option("--figures/--no-figures", default=True, show_default=True,
               help="Draw the trajectory figures (the paper's Fig. 2) and satisfaction bars.")
 @click.option("--videos/--no-videos", default=True, show_default=True,
@@ -30,7 +35,8 @@ from doppler_cli.commands._options import force_option
                    "`rollout --videos N`) in report.html.")
 @force_option
 def report_command(results: tuple[str, ...], episodes_file: str | None, output: str,
-                   paper: bool, figures: bool, videos: bool, force: bool) -> None:
+                   paper: bool, reference: str | None, figures: bool, videos: bool,
+                   force: bool) -> None:
     """Report RESULTS (rollout results datasets or shard part directories; any mix of
     methods, envs, seeds and conditions) in the paper's Table I layout: env x method rows,
     planning and rollout satisfaction on the train and test tasks as mean ± std over seeds,
@@ -70,9 +76,11 @@ def report_command(results: tuple[str, ...], episodes_file: str | None, output: 
                                                                "videos": videos},
                                  inputs=inputs)
     provenance.pop("created", None)  # the report is a function of its inputs only
+    if reference is not None:  # absent by default, so default reports are as they were
+        provenance["config"]["reference"] = reference
     report, out = write_report(output, sets, paper=paper, figures=figures, force=force,
                                provenance=provenance, videos=videos, episodes=rows,
-                               episodes_path=episodes_file)
+                               episodes_path=episodes_file, reference=reference)
     from rich.console import Console
 
     # Wide tables: a log file or a pipe gets them unwrapped, a terminal at its own width.

@@ -14,8 +14,10 @@ The paired reference of a row is the group of the same env, condition and split 
 published, argmax Q1 over M = 4 diversity-guided options. Several groups can qualify, since a
 choice the paper leaves open (ζ, what the critic sees) keeps a row the paper's method; then the
 reference is the one labelled plainly ``doppler`` (every such choice at its default), and
-without one there is no reference, rather than an arbitrary one. Only paper-method rows, and
-baselines at their default settings, get the paper's figure.
+without one there is no reference, rather than an arbitrary one. A report may instead name
+its reference by label (``doppler report --reference LABEL``: e.g. one i.i.d. row paired with
+another); an (env, condition, split) without a row of that label has none. Only paper-method
+rows, and baselines at their default settings, get the paper's figure.
 """
 
 from __future__ import annotations
@@ -63,13 +65,23 @@ def _est(e: Estimate | None, scale: float) -> dict[str, Any] | None:
             "seeds": e.seeds, "episodes": e.episodes}
 
 
-def _references(values: Mapping[tuple[Any, ...], Any],
-                label_of: Any) -> dict[tuple[Any, ...], tuple[Any, ...]]:
-    """(env, condition, split) -> the key of its paired reference group (module docstring)."""
+def _references(values: Mapping[tuple[Any, ...], Any], label_of: Any,
+                reference: str | None = None) -> dict[tuple[Any, ...], tuple[Any, ...]]:
+    """(env, condition, split) -> the key of its paired reference group (module docstring):
+    the group labelled ``reference`` when one is named."""
     candidates: dict[tuple[Any, ...], list[tuple[Any, ...]]] = {}
     for k in values:
-        if k[1] == PAPER_METHOD and paper_comparable(k[1], json.loads(k[2])):
+        if reference is not None:
+            if label_of(k[1], json.loads(k[2])) == reference:
+                candidates.setdefault((k[0], k[3], k[4]), []).append(k)
+        elif k[1] == PAPER_METHOD and paper_comparable(k[1], json.loads(k[2])):
             candidates.setdefault((k[0], k[3], k[4]), []).append(k)
+    if reference is not None and not candidates:
+        from doppler_cli.errors import InputError
+
+        labels = sorted({label_of(k[1], json.loads(k[2])) for k in values})
+        raise InputError(f"--reference {reference!r}: no row has that label (the rows: "
+                         f"{'; '.join(labels)})")
     refs = {}
     for where, keys in candidates.items():
         plain = [k for k in keys if label_of(k[1], json.loads(k[2])) == PAPER_METHOD]
@@ -78,16 +90,17 @@ def _references(values: Mapping[tuple[Any, ...], Any],
     return refs
 
 
-def evidence_rows(rows: Sequence[Mapping[str, Any]],
-                  paper_numbers: Any, label_of: Any) -> list[dict[str, Any]]:
+def evidence_rows(rows: Sequence[Mapping[str, Any]], paper_numbers: Any, label_of: Any,
+                  reference: str | None = None) -> list[dict[str, Any]]:
     """One dict per (env, method, settings, condition, split): ``label``, ``settings``,
     ``tasks``, and per quantity ``{mean, std (ddof = 1; None for one seed), ci_low, ci_high,
     seeds, episodes, paper, verdict, paired}`` (``paired``: the difference to the paper's
     method on shared episodes with its interval, None for the paper's row itself or without
     one). ``paper_numbers(env, method, condition)`` gives the paper's figures,
-    ``label_of(method, settings)`` the row label."""
+    ``label_of(method, settings)`` the row label; ``reference`` names the paired reference
+    row by its label instead of the paper's method."""
     values = _values(rows)
-    refs = _references(values, label_of)
+    refs = _references(values, label_of, reference)
     out = []
     for key in sorted(values, key=lambda k: (k[0], k[1], k[2], k[3],
                                              _SPLIT_ORDER.get(k[4], 9), k[4])):

@@ -425,8 +425,9 @@ def _ci(cell: Mapping[str, Any] | None, digits: int = 1) -> str:
             f"[{cell['ci_low']:.{digits}f}, {cell['ci_high']:.{digits}f}]")
 
 
-def evidence_table(rows: Sequence[Mapping[str, Any]]) -> Table:
-    """The statistics of :mod:`.evidence`, one line per (env, label, condition, split)."""
+def evidence_table(rows: Sequence[Mapping[str, Any]], reference: str | None = None) -> Table:
+    """The statistics of :mod:`.evidence`, one line per (env, label, condition, split); the
+    paired column names its reference (``doppler`` unless ``reference`` names another)."""
     out = []
     for r in rows:
         settings = ", ".join(f"{k}={v}" for k, v in sorted(r["settings"].items())) or "-"
@@ -443,7 +444,8 @@ def evidence_table(rows: Sequence[Mapping[str, Any]]) -> Table:
                  "resampled within seeds]", ["Env", "Method", "Condition", "Split",
                                              "Settings", "Tasks", "Seeds", "Episodes",
                                              "Plan sat.", "Rollout sat.", "Score",
-                                             "Rollout Δ vs doppler", "Paper rollout (verdict)"],
+                                             f"Rollout Δ vs {reference or 'doppler'}",
+                                             "Paper rollout (verdict)"],
                  out, lead=5)
 
 
@@ -451,13 +453,15 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
                  paper: bool = False, figures: bool = True, force: bool = False,
                  provenance: Mapping[str, Any] | None = None, videos: bool = True,
                  episodes: Sequence[Mapping[str, Any]] | None = None,
-                 episodes_path: str | None = None) -> tuple[Report, Path]:
+                 episodes_path: str | None = None,
+                 reference: str | None = None) -> tuple[Report, Path]:
     """Compute everything and write the report directory atomically: report.md,
     summary.json (with the statistics of :mod:`.evidence`), episodes.csv, the figures and
     report.html (with the inputs' rollout videos unless ``videos`` is False;
     :mod:`.report_html`); returns the report. With ``episodes`` (rows of an episodes file,
     ``results`` empty) the report is made from them alone: no trajectory figures, no
-    videos."""
+    videos. ``reference`` names the row (by label) the paired differences are taken
+    against, instead of the paper's method (:mod:`.evidence`)."""
     from doppler_cli.artifacts import atomic_output
     from doppler_cli.artifacts.jsonutil import pretty_json
 
@@ -475,9 +479,9 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         groups = group_metrics(results)
         rows = episode_rows(groups)
     attach_dtl(groups, rows)
-    evidence = evidence_rows(rows, paper_numbers, method_label)
+    evidence = evidence_rows(rows, paper_numbers, method_label, reference)
     report = build_report(groups, paper=paper)
-    report.tables.append(evidence_table(evidence))
+    report.tables.append(evidence_table(evidence, reference))
     out = Path(out_dir)
     with atomic_output(out, force=force, is_dir=True) as tmp:
         made: list[tuple[str, str]] = []
@@ -492,6 +496,8 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         write_episodes(rows, tmp / "episodes.csv")
         body = summary(report, results)
         body["statistics"] = evidence
+        if reference is not None:
+            body["paired_reference"] = reference
         if episodes_path is not None:
             body["inputs"] = [{"episodes": episodes_path, "rows": len(rows)}]
         if provenance is not None:

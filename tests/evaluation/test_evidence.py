@@ -65,3 +65,28 @@ def test_two_groups_both_labelled_plainly_leave_no_reference() -> None:
     out = evidence_rows(rows, lambda *_: {}, method_label)
     assert [r["label"] for r in out].count("doppler") == 2
     assert all(r["roll_sat"]["paired"] is None for r in out)
+
+
+def test_a_named_reference_pairs_every_row_with_it() -> None:
+    # doppler-iid with the default option model fails seed 0's (val:0, 0) and (val:1, 1):
+    # seed rates 50 and 100 %. The position-conditioned model's i.i.d. row is pure, so against
+    # the named i.i.d. reference its paired difference is (50 + 0) / 2 = +25 points; the
+    # doppler row (pure) is paired with the same reference, not with itself.
+    iid = {"m": 4, "zeta": 0.0, "critic_inputs": "labels"}
+    rows = (_rows("doppler-iid", iid, {(0, "val:0", 0), (0, "val:1", 1)})
+            + _rows("doppler-iid", {**iid, "inpaint": "position"}, set())
+            + _rows("doppler", LABELS, set()))
+    ref = "doppler-iid (critic_inputs=labels)"
+    out = {r["label"]: r["roll_sat"]
+           for r in evidence_rows(rows, lambda *_: {}, method_label, reference=ref)}
+    assert out[ref]["paired"] is None
+    assert out["doppler-iid (critic_inputs=labels, inpaint=position)"]["paired"]["mean"] == 25.0
+    assert out["doppler (critic_inputs=labels)"]["paired"]["mean"] == 25.0
+
+
+def test_a_named_reference_no_row_has_is_refused() -> None:
+    from doppler_cli.errors import InputError
+
+    rows = _rows("doppler", LABELS, set())
+    with pytest.raises(InputError, match="--reference 'doppler-iid': no row has that label"):
+        evidence_rows(rows, lambda *_: {}, method_label, reference="doppler-iid")

@@ -415,3 +415,19 @@ def test_episodes_csv_alone_regenerates_the_tables_and_statistics(tmp_path, two_
     assert roll["verdict"] == ("below" if roll["ci_high"] < 90.2 else "level")
     assert row["paper_method"] and roll["paired"] is None
     assert main(["report", "-o", str(tmp_path / "c")]) == 2
+
+
+def test_a_reference_no_row_has_is_a_one_line_error_and_writes_nothing(tmp_path, two_seeds,
+                                                                        capsys):
+    out = tmp_path / "r"
+    assert main(["report", *map(str, two_seeds), "-o", str(out), "--no-figures",
+                 "--no-videos", "--reference", "doppler-iid"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--reference 'doppler-iid': no row has that label" in err and "\n" not in err
+    assert not out.exists()
+    named = tmp_path / "n"
+    assert main(["report", *map(str, two_seeds), "-o", str(named), "--no-figures",
+                 "--no-videos", "--reference", "doppler"]) == 0
+    summary = json.loads((named / "summary.json").read_text())
+    assert summary["paired_reference"] == "doppler"
+    assert summary["provenance"]["config"]["reference"] == "doppler"
