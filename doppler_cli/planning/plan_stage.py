@@ -97,7 +97,7 @@ def option_model_variant_settings(models: Models) -> dict[str, Any]:
     ``{}`` for the default or a method without an option model (records as before)."""
     if "diffusion" not in models:
         return {}
-    inpaint = getattr(models["diffusion"].model.config, "inpaint", "obs")
+    inpaint = models["diffusion"].model.config.inpaint
     return {} if inpaint == "obs" else {"inpaint": inpaint}
 
 

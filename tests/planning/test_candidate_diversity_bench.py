@@ -6,33 +6,23 @@ the same JSON for the same seed end to end."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from bench_scripts import load_bench
 
 from doppler_cli.cli import main as cli
 from doppler_cli.errors import InputError
 from doppler_cli.models.checkpoint import load_diffusion
 
-ROOT = Path(__file__).resolve().parents[2]
 ENV = "maze2d-medium"
 H = 16
 
 
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_candidate_diversity",
-                                                  ROOT / "bench" / "candidate_diversity.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-B = _load_bench()
+B = load_bench("candidate_diversity")
 
 
 def _line(start, direction, h=5) -> np.ndarray:

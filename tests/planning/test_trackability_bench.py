@@ -5,34 +5,22 @@ table row per checkpoint, the same table for the same seed."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
+from bench_scripts import load_bench
 
 from doppler_cli.cli import main as cli
 from doppler_cli.envs.maze2d import RADIUS
 from doppler_cli.envs.registry import make
 from doppler_cli.planning.methods import Models, get_method, load_models
 
-ROOT = Path(__file__).resolve().parents[2]
 ENV = "maze2d-medium"
 H = 16
 STEPS, BATCH = (6, 12), 8
 
 
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_trackability",
-                                                  ROOT / "bench" / "trackability.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-B = _load_bench()
+B = load_bench("trackability")
 
 
 @pytest.fixture(scope="module")
