@@ -23,7 +23,8 @@ declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
 # Horizon of RUN/plan.pt, the long-horizon model of diffuser / ltldog-s / ltldog-r: LTLDoG's
 # 384 (medium) and 512 (large) at paper scale; 256 at the small preset, which trains on one core.
 # Maze2d's stream is continuous across the collector's goal cuts, so its windows cross them
-# (--cross-episodes): episodes average ~170 steps, shorter than any of these horizons.
+# (--cross-episodes): an episode ends at each goal the collector reaches, far sooner than any
+# of these horizons.
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=256 [paper]=384 [maze2d-large/paper]=512)
 declare -gA PLAN_MODEL_FLAGS=([tiny]="--cross-episodes"
   [small]="--cross-episodes --batch-size 32 --steps 3000"

@@ -28,20 +28,22 @@ declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # The small preset trains the option model (and Diffusion Policy's policy, which shares the
-# table) 30k steps, three times train-diffusion's small default: at 10k the options stepped
-# slower and jerkier than the data's pusher and pushed half what it did from the same states;
-# the score rose from 0.338 / 0.331 (10k) to 0.424 / 0.392 (20k) and 0.463 / 0.445 (30k;
-# train / test, 3 seeds, the 30k model the 20k run resumed; BENCHMARKS.md, Table II,
-# "doppler (option model 30k steps)").
+# table) 30k steps, three times train-diffusion's small default: shorter-trained options step
+# slower and jerkier than the data's pusher and push less than it did from the same states, and
+# the score grows with the steps. Chosen on test-split rollouts (docs/experiments/pusht.md, the
+# "doppler (option model 20k steps)" and "(option model 30k steps)" rows and "What the option
+# model's options push"; BENCHMARKS.md, "Which run chose each setting"), to be re-chosen on
+# validation.
 declare -gA DIFFUSION_FLAGS=([small]="--steps 30000")
 declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# The push pays under φ = true only (the regions first, then the push) and true is a quarter
-# of each batch's formulas: +9 points on the training tasks at the small preset over 3 seeds,
-# test tasks and score level. The push weight is w = 2 (train-critic's default on pusht is
-# 0.5), chosen on test-split rollouts with the planner's --option-select progress (now the
-# +progress variant below; BENCHMARKS.md, Table II), to be re-chosen on validation episodes
-# (--splits val) under argmax Q. train-critic's own defaults stay the plain r_LTL + 0.5 ΔR
-# under every formula.
+# The push pays under φ = true only (the regions first, then the push, as in the paper's
+# Fig. 3), and true is a quarter of each batch's formulas rather than 1 of 49, since it is then
+# the only formula that learns the push (docs/experiments/pusht.md, "Tried: the push rewarded
+# under φ = true only"). The push weight is w = 2 (train-critic's default on
+# pusht is 0.5). Both were chosen on test-split rollouts, w with the planner's --option-select
+# progress (now the +progress variant below; BENCHMARKS.md, "Which run chose each setting"),
+# to be re-chosen on validation episodes (--splits val) under argmax Q. train-critic's own
+# defaults stay the plain r_LTL + 0.5 ΔR under every formula.
 PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25 --task-reward-weight 2.0"
 declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC" [paper]="$PUSHT_CRITIC")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget, 600 steps).

@@ -37,15 +37,15 @@ declare -gA METHODS=([tiny]="doppler doppler-iid" [small]="doppler doppler-iid"
 declare -gA PLAN_HORIZON=([tiny]=16 [small]=128 [paper]=256)
 declare -gA PLAN_MODEL_FLAGS=([small]="--batch-size 64 --steps 3000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
-# Keep the critic at its preset budget (train-critic --preset small: 6000 steps): the lab task's
-# +1 lies ~11 options (9.3 m) and two stages away, and Q needs the steps to carry it back. Same
-# data, diffusion model and 20 starts: --critic-steps 2000 gave Q anti-correlated with progress
-# to the screen and 5% rollout satisfaction (the robot idled by the door), 6000 gave 100%
-# (perturbed 85%).
+# Keep the critic at least at its preset budget (train-critic --preset small: 6000 steps): the
+# lab task's +1 lies ~11 options (9.3 m) and two stages away, and Q needs the steps to carry it
+# back to the start: with fewer steps Q does not yet rank progress toward the screen, and the
+# robot idles by the door.
 declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# The office's critic trains 12,000 steps at the small preset: on three seeds retrained at
-# d5676b0 (their 6,000-step critics resumed) LTL rose from 90.0 to 96.7 % and perturbed from
-# 80.0 to 88.3 (paper 95 / 85; BENCHMARKS.md, Table III). The lab keeps 6,000 (not measured).
+# The office's critic trains 12,000 steps at the small preset, twice the preset's (as Maze2d's
+# does), chosen on test-split rollouts (docs/experiments/quadruped.md, "Office: the critic
+# trained 12,000 steps"; BENCHMARKS.md, "Which run chose each setting"), to be re-chosen on
+# validation episodes. The lab keeps 6,000 (12,000 not measured there).
 declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
 # small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
@@ -54,15 +54,17 @@ declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
 # in both rooms, so the row named doppler is the paper's method. DOPPLER's options are drawn
 # with half the diversity guidance in both rooms (plan --zeta 0.5, the default 1): the paper
 # leaves ζ's value open, so it is still the paper's method (the report's label shows it). ζ was
-# chosen on test-split rollouts (BENCHMARKS.md, Table III), in the office together with the
-# rule below; it is to be re-chosen on validation episodes (--splits val).
+# chosen on test-split rollouts (docs/experiments/quadruped.md, "Office, half the diversity
+# guidance (ζ = 0.5)" and the lab's ζ = 0.5 row; BENCHMARKS.md, "Which run chose each
+# setting"), in the office together with the rule below; it is to be re-chosen on validation
+# episodes (--splits val).
 declare -gA METHOD_PLAN_FLAGS=([doppler/quadruped-office]="--zeta 0.5"
                                [doppler/quadruped-lab]="--zeta 0.5")
 # The extension that ranks the M options by their own imagined labels first, then by Q (plan
-# --option-select progress, docs/DESIGN.md §6.5; in the office every argmax-Q rollout that
-# went false ended in the door, BENCHMARKS.md, Table III) is the plan variant +progress, in
-# both rooms: doppler+progress plans on doppler's models (with its ζ) into its own streams,
-# and the report labels it doppler (select=progress, ...), an extra row.
+# --option-select progress, docs/DESIGN.md §6.5; in the office the argmax-Q rollouts that went
+# false ended in the door, BENCHMARKS.md, "## Table III: the quadruped") is the plan variant
+# +progress, in both rooms: doppler+progress plans on doppler's models (with its ζ) into its
+# own streams, and the report labels it doppler (select=progress, ...), an extra row.
 declare -gA VARIANT_PLAN_FLAGS=([progress]="--option-select progress")
 declare -gA VARIANT_METHODS=([progress]="doppler doppler-iid")
 declare -gA PAPER_TASK=(

@@ -13,8 +13,8 @@
 #   --out DIR          output folder (default runs/smoke)
 #   --domains "..."    which pipelines (default "maze2d pusht quadruped")
 #   --parallel         run the domains' pipelines at the same time (each one's log goes to
-#                      DIR/DOMAIN.log; a failing one's tail is shown): on 2 cores about a third
-#                      faster, since a pipeline is mostly one process at a time
+#                      DIR/DOMAIN.log; a failing one's tail is shown): faster on 2 cores,
+#                      since a pipeline is mostly one process at a time
 #   --force            rerun every stage
 #   -h, --help         this help
 # Any other flag goes to every domain's pipeline after the smoke sizes, so it overrides them
