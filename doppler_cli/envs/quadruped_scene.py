@@ -404,7 +404,7 @@ def region_rgba(rgb: tuple[int, int, int]) -> tuple[float, float, float, float]:
     """The MuJoCo rgba of a region disc that the overview camera shows in the colour the
     schematic draws a region of colour ``rgb`` (0-255) (``schematic.lit_fill_rgba`` at the
     floor's gain; a translucent disc over the grey checker floor, brightened by the lights,
-    came out 20-45 levels off and another hue for amber)."""
+    comes out visibly off the schematic's colour, and another hue for amber)."""
     from doppler_cli.envs.schematic import lit_fill_rgba
 
     return lit_fill_rgba(rgb, FLOOR_LIGHT_GAIN)

@@ -75,7 +75,7 @@ def import_mujoco():
 
 def make_renderer(model, height: int = 480, width: int = 480, shadows: bool = False):
     """A ``mujoco.Renderer`` for ``model``; shadows off by default (software GL renders
-    roughly 400 frames/s without them and 30 with them)."""
+    many times more frames per second without them)."""
     ensure_gl()
     mujoco = import_mujoco()
     renderer = mujoco.Renderer(model, height=height, width=width)

@@ -80,8 +80,8 @@ PRESETS: dict[str, dict[str, Any]] = {
                  lr=1e-3, steps=200, ema_decay=0.99, checkpoint_every=100, log_every=10),
     # The CPU default: k = 31 like the paper with a 0.25 M-parameter net sized for a 2-core
     # machine (DESIGN §6.8). lr 2e-3, not the paper's 2e-4: with far fewer steps than the
-    # paper's it reaches the option quality a smaller lr needs twice the steps for
-    # (BENCHMARKS.md, Diffusion).
+    # paper's, the larger rate reaches better option quality in the small preset's budget
+    # (docs/experiments/diffusion-and-critic.md, "Option quality on Maze2d-medium").
     "small": dict(horizon=32, n_diffusion_steps=16, dim=16, dim_mults=(1, 2, 4),
                   batch_size=256, lr=2e-3, steps=10_000, ema_decay=0.999,
                   checkpoint_every=1000, log_every=100),

@@ -26,7 +26,8 @@ encoder (for the φ_k's); each row gathers its formula's root.
 **Target sources** (``--targets``):
 
 * ``fresh`` -- sample M options at every ``s_k`` of every batch (the reference; B x M
-  diffusion samples per step, tens of seconds per step on a CPU).
+  diffusion samples per step, too slow for a CPU run: docs/experiments/diffusion-and-critic.md,
+  "Critic").
 * ``bank`` -- a bank of M options for each of ``bank_states`` window end states, sampled
   with the (EMA) diffusion model in ``bank_chunks`` chunks; every ``bank_refresh`` steps one
   chunk is replaced by new windows with new samples, so the bank sweeps the dataset over the

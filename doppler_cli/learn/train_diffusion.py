@@ -87,8 +87,9 @@ def train_step(
 
 def make_optimizer(model: OptionDiffusion, lr: float) -> torch.optim.Optimizer:
     """Adam over the net's parameters (Diffuser's optimizer: no weight decay, no clipping)."""
-    # foreach: one kernel per op over all tensors instead of one per parameter (~30% of a
-    # small-preset CPU step otherwise goes to the per-parameter Adam ops).
+    # foreach: one kernel per op over all tensors instead of one per parameter (the small net's
+    # many small tensors make per-parameter Adam ops a large share of a CPU step otherwise;
+    # docs/experiments/training-speed.md, "Where a step's time goes").
     return torch.optim.Adam(model.net.parameters(), lr=lr, foreach=True)
 
 

@@ -86,7 +86,8 @@ Noise = torch.Generator | Sequence[torch.Generator] | None
 # The sampler's default zeta. The reference deploys zeta = 1 (``plan --zeta``'s default) with
 # its own feature scaling; with these features 0.5 keeps Maze2d's options nearly as wall-free
 # as unguided sampling while spreading them well apart, and zeta = 1 spreads them further at a
-# visible cost in wall-free paths (BENCHMARKS.md, Diffusion).
+# visible cost in wall-free paths (docs/experiments/diffusion-and-critic.md, "Option quality on
+# Maze2d-medium").
 DEFAULT_ZETA = 0.5
 DEFAULT_EPS = 1e-3
 DEFAULT_OFF_LAST = 2
@@ -230,8 +231,9 @@ def _prefer_native_conv(model: OptionDiffusion, n: int, device: torch.device) ->
 
     oneDNN has a fixed cost per Conv1d call whatever the size, which on a CPU is most of a
     decision's latency at small M; torch's native convolution is faster for such small
-    batches but much slower for large ones (BENCHMARKS.md, Diffusion). The rule keeps native
-    for n * width <= 512, the crossover on the small preset's shapes.
+    batches but much slower for large ones (docs/experiments/diffusion-and-critic.md, "Training
+    throughput and decision latency"). The rule keeps native for n * width <= 512, the
+    crossover on the small preset's shapes.
     """
     width = model.config.dim * max(model.config.dim_mults)
     return device.type == "cpu" and n * width <= 512

@@ -17,8 +17,9 @@ The regressor is evaluated on the noisy ``x_i`` itself (``sample(..., guide_on="
 not on the denoiser's clean estimate ``x0_hat(x_i)`` as the other guides are: it is trained on
 ``x_t ~ q(x_t | x_0)`` precisely so that it needs no backpropagation through the denoiser, and
 fed ``x0_hat`` it would score inputs unlike any it was trained on; it also makes a guided
-plan much cheaper than backpropagating every guided pass through the U-Net (BENCHMARKS.md,
-Planner speed). Scale 0 is ``sample``'s unguided draw bit for bit (tested).
+plan much cheaper than backpropagating every guided pass through the U-Net
+(docs/experiments/speed-history.md, "Every method, one decision"). Scale 0 is ``sample``'s
+unguided draw bit for bit (tested).
 
 The guide is chosen by what the regressor checkpoint says it was trained on (its config's
 ``target``, ``train-regressor --target``):
