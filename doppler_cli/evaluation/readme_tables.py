@@ -10,8 +10,9 @@ and is rendered from ``docs/results/<name>/summary.json`` (its ``statistics`` ro
 ``doppler report``): per row the method's label, condition and split, rollout and planning
 satisfaction as mean with the 95% task-bootstrap interval, the paper's figure and the verdict
 (above / level / below: DESIGN §7), only where the row runs the paper's method; and, where some
-row was rolled out on the same episodes as the report's reference row (the paper's method:
-:mod:`.evidence`), its paired rollout difference to it with that difference's interval.
+row was rolled out on the same episodes as the report's reference row (the paper's method, or
+the row ``doppler report --reference`` named: :mod:`.evidence`), its paired rollout difference
+to it with that difference's interval, the reference row itself marked as such.
 
     python -m doppler_cli.evaluation.readme_tables            # exit 1 when README.md drifts
     python -m doppler_cli.evaluation.readme_tables --write    # rewrite the marked blocks
@@ -50,6 +51,27 @@ def _signed(q: Mapping[str, Any]) -> str:
     return f"{q['mean']:+.1f} [{q['ci_low']:+.1f}, {q['ci_high']:+.1f}]"
 
 
+def _reference_labels(summary: Mapping[str, Any]) -> dict[tuple[str, str, str], str]:
+    """(env, condition, split) -> the label of the row the paired differences are taken to:
+    the label the report was given (``paired_reference``), else the paper's method as
+    :func:`.evidence._references` picks it (the one ``doppler`` row at the paper's settings,
+    or among several the one labelled plainly ``doppler``)."""
+    named = summary.get("paired_reference")
+    groups: dict[tuple[str, str, str], list[str]] = {}
+    for r in summary.get("statistics") or []:
+        if named is not None:
+            ok = r["label"] == named
+        else:
+            ok = r.get("method") == "doppler" and bool(r.get("paper_method"))
+        if ok:
+            groups.setdefault((r["env"], r["condition"], r["split"]), []).append(r["label"])
+    refs = {}
+    for where, labels in groups.items():
+        if len(labels) == 1 or labels.count("doppler") == 1:
+            refs[where] = labels[0] if len(labels) == 1 else "doppler"
+    return refs
+
+
 def render_table(summary: Mapping[str, Any]) -> str:
     """The markdown table of one results folder's ``summary.json``."""
     rows = summary.get("statistics") or []
@@ -60,7 +82,10 @@ def render_table(summary: Mapping[str, Any]) -> str:
         head += ["score [95% CI]", "paper (verdict)"]
     paired = any((r.get("roll_sat") or {}).get("paired") for r in rows)
     if paired:
-        head += ["paired rollout Δ [95% CI]"]
+        head += ["paired rollout Δ to the reference [95% CI]"]
+        refs = _reference_labels(summary)
+        compared = {(r["env"], r["condition"], r["split"]) for r in rows
+                    if (r.get("roll_sat") or {}).get("paired")}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     order = sorted(rows, key=lambda r: (r["env"], not r.get("paper_method"), r["label"],
                                         _CONDITION_ORDER.get(r["condition"], 9),
@@ -78,7 +103,9 @@ def render_table(summary: Mapping[str, Any]) -> str:
             cells += [_cell(r.get("roll_score"), 3), _paper(r.get("roll_score"), 3)]
         if paired:
             pair = (r.get("roll_sat") or {}).get("paired")
-            cells.append(_signed(pair) if pair else "")
+            where = (r["env"], r["condition"], r["split"])
+            is_ref = where in compared and refs.get(where) == r["label"]
+            cells.append(_signed(pair) if pair else "reference" if is_ref else "")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -45,9 +45,28 @@ def test_a_paired_difference_gets_its_own_column_only_when_there_is_one() -> Non
     rows[0]["roll_sat"] = {**rows[0]["roll_sat"],
                            "paired": {"mean": -41.25, "ci_low": -50.0, "ci_high": -30.5}}
     lines = render_table({"statistics": rows}).splitlines()
-    assert lines[0].endswith("| paired rollout Δ [95% CI] |")
+    assert lines[0].endswith("| paired rollout Δ to the reference [95% CI] |")
     doppler, iid = lines[2], lines[3]
-    assert doppler.endswith("|  |") and iid.endswith("| -41.2 [-50.0, -30.5] |")
+    # the paper's method is the default reference (evidence.py): marked, not left blank
+    assert doppler.endswith("| reference |") and iid.endswith("| -41.2 [-50.0, -30.5] |")
+
+
+def test_the_reference_a_report_named_is_the_row_marked() -> None:
+    rows = [dict(r) for r in SUMMARY["statistics"]]
+    pair = {"mean": 41.25, "ci_low": 30.5, "ci_high": 50.0}
+    rows[1]["roll_sat"] = {**rows[1]["roll_sat"], "paired": pair}
+    lines = render_table({"statistics": rows, "paired_reference": "doppler-iid"}).splitlines()
+    doppler, iid = lines[2], lines[3]
+    assert iid.endswith("| reference |") and doppler.endswith("| +41.2 [+30.5, +50.0] |")
+
+
+def test_no_row_is_marked_reference_where_nothing_was_paired() -> None:
+    rows = [dict(r) for r in SUMMARY["statistics"]]
+    rows[0]["roll_sat"] = {**rows[0]["roll_sat"],
+                           "paired": {"mean": -41.25, "ci_low": -50.0, "ci_high": -30.5}}
+    train = {**rows[1], "split": "train"}  # the paper's method alone on another split
+    lines = render_table({"statistics": [*rows, train]}).splitlines()
+    assert [ln.endswith("| reference |") for ln in lines[2:]] == [True, False, False]
 
 
 def test_update_fills_marked_blocks_only(tmp_path: Path) -> None:
