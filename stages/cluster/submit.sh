@@ -116,6 +116,7 @@ pl_resolve_methods "$methods"
 pl_needed_roles
 pl_check_variants "$env"
 out=${c_out:-runs/cluster-$env-$preset}
+PL_RETRAIN_HINT="$PL_CLUSTER_RETRAIN_HINT" pl_check_models "$out" "$out/data"  # before any job
 mkdir -p "$out/slurm" "$out/logs"
 out=$(cd "$out" && pwd)
 [[ -f "$out/timings.tsv" ]] || printf 'stage\tseconds\n' > "$out/timings.tsv"

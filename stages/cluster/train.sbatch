@@ -41,6 +41,7 @@ train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
   [[ -e "$output" ]] && { echo "-- skip: $output exists" >&2; return 0; }
   cl_step "$name seed $seed" "$@" &
   wait $!
+  pl_write_record "$output"  # MODEL.cmd, as the local pipeline records it
 }
 # Every role's file, training command and the models it reads (doppler methods, through
 # pl_query_registry); the commands and flags are the local pipeline's (pl_train_command,
@@ -49,6 +50,8 @@ pl_query_registry
 for role in $NEEDED; do
   pl_role_flags "$role" "${DIFFUSION_STEPS:-}" "${CRITIC_STEPS:-}"
   pl_train_command "$role" "$run"
+  pl_record "$OUT" "$seed"
+  PL_RETRAIN_HINT="$PL_CLUSTER_RETRAIN_HINT" pl_check_model "$run/${ROLE_FILE[$role]}"
   launch=(cl_launch)
   [[ ${ROLE_DDP[$role]} == yes ]] || launch=()
   train "train-$role" "$run/${ROLE_FILE[$role]}" "${launch[@]}" "$DOPPLER" "${PL_CMD[@]}" \

@@ -64,7 +64,8 @@
 # Layout under --out DIR (one env): DIR/data.zarr, DIR/closure.json, DIR/seed-S/{diffusion.pt,
 # critic.pt, plan.pt, regressor.pt, policy.pt, plans-M.jsonl, rollout-M.zarr,
 # rollout-M-perturb.zarr, rollout-M-noise.zarr}, DIR/report/, DIR/timings.tsv, DIR/logs/ (each
-# stage's stdout: its JSON summary lines). Several envs (quadruped --env both): the same per env
+# stage's stdout: its JSON summary lines). Next to each model the pipeline trained, MODEL.cmd
+# (e.g. seed-S/critic.pt.cmd): the command that trained it, one shell-quoted line (pl_record). Several envs (quadruped --env both): the same per env
 # in DIR/ENV/, one report over all of them in DIR/report/, one DIR/timings.tsv.
 #
 # Splits (--splits): the domain's default splits (maze2d, pusht: train + test; the quadruped:
@@ -76,8 +77,11 @@
 # choose a setting.
 #
 # Reruns skip every stage whose output exists (training and rollouts resume from their saved
-# state with --resume); --force reruns all of them. A failing stage stops the run (exit 1);
-# bad flags exit 2.
+# state with --resume); --force reruns all of them. A model is skipped only when its MODEL.cmd
+# is the command the run would train it with now: a model trained with other flags stops the
+# run before any stage (exit 2, one line; the model is kept), and a model without MODEL.cmd
+# (made before the pipeline recorded them) is kept with a warning that its flags cannot be
+# checked. A failing stage stops the run (exit 1); bad flags exit 2.
 
 set -euo pipefail
 
@@ -437,6 +441,87 @@ pl_train_command() {
   fi
 }
 
+# -- the record of a model's training -----------------------------------------------------------
+# pl_record BASE SEED: set PL_RECORD to the record of the training pl_train_command and
+# pl_role_flags built (PL_CMD, PL_FLAGS): the words after the doppler command that say what is
+# trained, COMMAND DATASET ... --preset PRESET --seed SEED FLAGS, shell-quoted on one line.
+# Left out are the words that say how it runs, not what it trains (--threads, --device,
+# --resume, --force, the launcher), and BASE/ (the env's folder) from the paths under it, so a
+# run folder that moved keeps its records. The local pipeline and the cluster's train job
+# record the same line for the same model.
+pl_record() {
+  local base=$1 w words=("${PL_CMD[@]}" --preset "$preset" --seed "$2" "${PL_FLAGS[@]}")
+  PL_RECORD=""
+  for w in "${words[@]}"; do
+    [[ $w != "$base"/* ]] || w=${w#"$base"/}
+    PL_RECORD+="$(printf '%q' "$w") "
+  done
+  PL_RECORD=${PL_RECORD% }
+}
+
+# pl_check_model MODEL: MODEL may be skipped with PL_RECORD (pl_record) as its training: there
+# is no MODEL (it will be trained), or MODEL.cmd is PL_RECORD; a MODEL without MODEL.cmd warns
+# (one line) and is kept. A MODEL.cmd that differs: exit 2 with one line naming the model and
+# the words that differ (PL_RETRAIN_HINT: how to go on; default the stage scripts' --force;
+# the cluster's, which has no --force, is PL_CLUSTER_RETRAIN_HINT).
+PL_CLUSTER_RETRAIN_HINT="remove it and its .cmd to retrain, or submit with another --out"
+pl_check_model() {
+  local model=$1 recorded
+  [[ -e "$model" ]] || return 0
+  if [[ ! -f "$model.cmd" ]]; then
+    echo "${PIPELINE_NAME}: warning: ${model#"$PWD"/} has no ${model##*/}.cmd (made before" \
+      "the pipeline recorded its training command): kept, its flags cannot be checked" >&2
+    return 0
+  fi
+  recorded=$(< "$model.cmd")
+  [[ "$recorded" != "$PL_RECORD" ]] || return 0
+  local was now p=0 s=0
+  read -ra was <<< "$recorded"
+  read -ra now <<< "$PL_RECORD"
+  while (( p < ${#was[@]} && p < ${#now[@]} )) && [[ ${was[p]} == "${now[p]}" ]]; do
+    p=$((p + 1))
+  done
+  # a differing value is shown with its flag (--steps 3, not 3)
+  (( p == 0 )) || [[ ${was[p]:-${now[p]:-}} == -* || ${was[p - 1]} != -* ]] || p=$((p - 1))
+  while (( s < ${#was[@]} - p && s < ${#now[@]} - p )) &&
+        [[ ${was[-1 - s]} == "${now[-1 - s]}" ]]; do
+    s=$((s + 1))
+  done
+  was=("${was[@]:p:${#was[@]}-p-s}") now=("${now[@]:p:${#now[@]}-p-s}")
+  local then_words="'${was[*]}'" now_words="'${now[*]}'"
+  (( ${#was[@]} )) || then_words=nothing
+  (( ${#now[@]} )) || now_words=nothing
+  echo "${PIPELINE_NAME}: error: ${model#"$PWD"/} was trained by a different command" \
+    "(recorded in ${model##*/}.cmd: $then_words where this run has $now_words);" \
+    "${PL_RETRAIN_HINT:-rerun with --force to retrain, or use another --out}" >&2
+  exit 2
+}
+
+# pl_write_record MODEL: PL_RECORD into MODEL.cmd (through a temporary file renamed into
+# place), once MODEL's training has succeeded.
+pl_write_record() {
+  printf '%s\n' "$PL_RECORD" > "$1.cmd.tmp.$$"
+  mv -f "$1.cmd.tmp.$$" "$1.cmd"
+}
+
+# pl_check_models DIR DATA: pl_check_model for every model the run trains into DIR/seed-S/
+# (NEEDED x --seeds, dataset DATA, closure DIR/closure.json) in the current env; nothing with
+# --force, which retrains them all. The check before any stage, so that a rerun with other
+# training flags stops before anything is half done.
+pl_check_models() {
+  [[ -z "$force" ]] || return 0
+  local dir=$1 seed role
+  data=$2 closure="$1/closure.json"
+  for seed in $seeds; do
+    for role in $NEEDED; do
+      pl_role_flags "$role" "$diffusion_steps" "$critic_steps"
+      pl_train_command "$role" "$dir/seed-$seed"
+      pl_record "$dir" "$seed"
+      pl_check_model "$dir/seed-$seed/${ROLE_FILE[$role]}"
+    done
+  done
+}
+
 # -- running stages -------------------------------------------------------------------------------
 # pl_slug NAME: a file name for a stage ("train-critic seed 0" -> train-critic-seed-0).
 pl_slug() { local s=${1//[^A-Za-z0-9._-]/-}; echo "${s//--/-}"; }
@@ -498,6 +583,9 @@ pl_train_role() {
   done_already "$run/${ROLE_FILE[$role]}" && return 0
   stage "${prefix}train-$role seed $seed" "$DOPPLER" "${PL_CMD[@]}" --preset "$preset" \
     --threads "$threads" --seed "$seed" "${PL_FLAGS[@]}" "${resume[@]}" $force
+  [[ -n "$pl_dry" ]] && return 0
+  pl_record "${run%/*}" "$seed"
+  pl_write_record "$run/${ROLE_FILE[$role]}"
 }
 
 # pl_domain_tasks ENV DIR: domain_tasks ENV DIR, with SPLIT_TASKS reset first.
@@ -646,6 +734,16 @@ pipeline_main() {
   pl_check_variants "$envs"
   pl_check_splits "$envs"
   out=${out:-runs/$env-$preset}
+  local e n=0
+  for e in $envs; do n=$((n + 1)); done
+  # Models trained by other flags stop the run here, before anything is written (also with
+  # --data-only, so that a table's first call finds them before its lanes start).
+  for e in $envs; do
+    cur_env=$e
+    if (( n > 1 )); then pl_check_models "$out/$e" "$out/$e/data.zarr"
+    else pl_check_models "$out" "$out/data.zarr"; fi
+  done
+  cur_env=${envs%% *}
   if [[ -n "$pl_dry" ]]; then
     out=$(realpath -m -- "$out") logs=/dev/null timings=/dev/null
   else
@@ -664,8 +762,6 @@ pipeline_main() {
 
   results=()
   stages_run=0
-  local e n=0
-  for e in $envs; do n=$((n + 1)); done
   for e in $envs; do
     if (( n > 1 )); then prefix="$e: "; pl_env_pipeline "$e" "$out/$e"
     else prefix=""; pl_env_pipeline "$e" "$out"; fi
