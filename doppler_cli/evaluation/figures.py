@@ -7,12 +7,14 @@
   landing sites, and the panel title gives the task, the verdict and the steps. Episodes are
   chosen deterministically: satisfied ones of distinct tasks first, then the others.
 * ``satisfaction.png``: planning and rollout satisfaction per method and split, mean ± std over
-  seeds as error bars, the paper's figures as diamonds when asked.
+  seeds as error bars, the paper's figures as diamonds when asked; the row labels (env, method
+  with its settings, condition) wrapped under each group so neighbours' labels never meet.
 """
 
 from __future__ import annotations
 
 import re
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,11 +23,18 @@ import numpy as np
 
 from .metrics import Group, ResultSet, paper_comparable
 
-__all__ = ["satisfaction_bars", "stage_segments", "stages_of", "trajectory_figures"]
+__all__ = ["satisfaction_bars", "stage_segments", "stages_of", "trajectory_figures",
+           "wrap_label"]
 
 STAGE_COLORS = ((20, 20, 20), (0, 90, 200), (200, 0, 120), (0, 140, 70), (230, 100, 0))
 PANELS = 6
 _SPLIT_COLORS = {"train": ("#9ecae1", "#3182bd"), "test": ("#fdae6b", "#e6550d")}
+# The satisfaction bars' tick labels: characters a line, narrower than a group's slot at the
+# labels' font size (1.8 inches a group at 7 pt), so the labels of neighbours never meet; and
+# the figure's height a label line adds.
+BAR_LABEL_WIDTH = 24
+BAR_LABEL_FONTSIZE = 7
+_BAR_LABEL_LINE_INCHES = 0.12
 
 
 def _plt() -> Any:
@@ -39,6 +48,15 @@ def _plt() -> Any:
 
 def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+
+
+def wrap_label(text: str, width: int = BAR_LABEL_WIDTH) -> str:
+    """TEXT with each of its lines wrapped at spaces (after the commas of a settings list) into
+    lines of at most WIDTH characters; a word longer than WIDTH stays whole, on a line of its
+    own. Words and their order are kept, the existing line breaks too."""
+    return "\n".join("\n".join(textwrap.wrap(line, width, break_long_words=False,
+                                             break_on_hyphens=False) or [""])
+                     for line in text.split("\n"))
 
 
 def stages_of(trace: Sequence[Any]) -> np.ndarray:
@@ -170,7 +188,10 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
     groups = report.groups
     splits = report.splits
     width = 0.8 / max(1, 2 * len(splits))
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.8 * len(groups) + 2), 3.8))
+    labels = [wrap_label(f"{g.env_id}\n{g.label}\n{g.condition}") for g in groups]
+    lines = max((t.count("\n") + 1 for t in labels), default=3)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.8 * len(groups) + 2),
+                                    3.8 + _BAR_LABEL_LINE_INCHES * max(0, lines - 3)))
     x = np.arange(len(groups))
     k = 0
     for split in splits:
@@ -193,7 +214,7 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
                            label="paper" if k == 0 else None)
             k += 1
     ax.set_xticks(x)
-    ax.set_xticklabels([f"{g.env_id}\n{g.label}\n{g.condition}" for g in groups], fontsize=7)
+    ax.set_xticklabels(labels, fontsize=BAR_LABEL_FONTSIZE)
     ax.set_ylabel("satisfaction (%)")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))

@@ -1,0 +1,75 @@
+"""The satisfaction bars' tick labels: long row labels (a method with its settings) wrap at
+spaces into lines no wider than the label width, keeping every word, so the labels of
+neighbouring groups do not overlap."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import pairwise
+from types import SimpleNamespace
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+from doppler_cli.evaluation import figures
+from doppler_cli.evaluation.figures import BAR_LABEL_WIDTH, satisfaction_bars, wrap_label
+
+LONG = "doppler (critic_inputs=labels, inpaint=position)"
+
+
+def test_a_long_label_wraps_within_the_width_and_keeps_its_words():
+    for width in (22, BAR_LABEL_WIDTH, 30, 40):  # at least its longest word
+        lines = wrap_label(LONG, width).split("\n")
+        assert len(lines) > 1
+        assert all(len(line) <= width for line in lines), (width, lines)
+        assert " ".join(lines).split() == LONG.split()  # the same words, in order
+        # a settings list breaks after its commas, never inside a setting
+        assert all("=" not in line or line.endswith((",", ")")) for line in lines)
+
+
+def test_short_labels_and_line_breaks_are_kept():
+    assert wrap_label("doppler", 24) == "doppler"
+    wrapped = wrap_label(f"maze2d-large\n{LONG}\nnominal", 24).split("\n")
+    assert wrapped[0] == "maze2d-large" and wrapped[-1] == "nominal"
+    assert " ".join(wrapped[1:-1]).split() == LONG.split()
+    assert wrap_label("a\n\nb", 24) == "a\n\nb"
+
+
+def test_a_word_longer_than_the_width_stays_whole():
+    word = "critic_inputs=labels_and_values"
+    assert wrap_label(f"x {word} y", 10).split("\n") == ["x", word, "y"]
+
+
+@dataclass
+class FakeGroup:
+    env_id: str
+    label: str
+    condition: str = "nominal"
+
+    def summary(self, split: str) -> dict:
+        return {"plan_sat": {"mean": 90.0, "std": 1.0}, "roll_sat": {"mean": 80.0, "std": 2.0}}
+
+
+def test_the_bars_tick_labels_do_not_overlap(tmp_path, monkeypatch):
+    """Four groups with the long settings labels of a validation report: the drawn tick
+    labels' boxes are apart."""
+    made = {}
+    real = figures._plt()
+
+    def subplots(*args, **kw):
+        made["fig"], made["ax"] = real.subplots(*args, **kw)
+        return made["fig"], made["ax"]
+
+    monkeypatch.setattr(figures, "_plt", lambda: SimpleNamespace(subplots=subplots,
+                                                                 close=real.close))
+    groups = [FakeGroup("maze2d-large", LONG), FakeGroup("maze2d-large", "doppler"),
+              FakeGroup("maze2d-large", LONG.replace("doppler", "doppler-iid")),
+              FakeGroup("maze2d-large", "doppler-iid (critic_inputs=labels)")]
+    report = SimpleNamespace(groups=groups, splits=["val"])
+    assert satisfaction_bars(report, tmp_path / "bars.png") == "bars.png"
+    fig, ax = made["fig"], made["ax"]
+    renderer = FigureCanvasAgg(fig).get_renderer()  # closed: its canvas is gone
+    boxes = [t.get_window_extent(renderer) for t in ax.get_xticklabels()]
+    assert len(boxes) == 4
+    for a, b in pairwise(boxes):
+        assert a.x1 < b.x0, (a, b)
+    assert all("\n" in t.get_text() for t in ax.get_xticklabels())
