@@ -150,7 +150,8 @@ Flags (each overrides the preset's value):
 
 Preset defaults (tiny / small / paper):
 $(pl_preset_table)
-A rerun skips the stages whose outputs exist and resumes interrupted training and rollouts.
+A rerun skips the stages whose outputs exist and resumes interrupted training and rollouts;
+a model trained with other flags than this run's (its MODEL.cmd) stops it: --force retrains.
 Stage times go to DIR/timings.tsv, each stage's stdout to DIR/logs/.
 EOF
 }
