@@ -199,9 +199,10 @@ run_table() {
       --no-report --results-list "$list" --dry-run
   else
     if (( lanes > 1 )); then
-      # The dataset and the closure once, then the seeds dealt among the lanes.
-      bash "$here/$domain.sh" "${args[@]}" --seeds "${seeds_a[0]}" "${stage_args[@]}" \
-        --data-only
+      # The dataset and the closure once, then the seeds dealt among the lanes. All seeds are
+      # named so that the stage's check of every existing model against its recorded command
+      # (MODEL.cmd) stops the run before any lane starts training.
+      bash "$here/$domain.sh" "${args[@]}" --seeds "$seeds" "${stage_args[@]}" --data-only
       local i j lane_seeds failed=""
       mkdir -p "$run/logs"
       lane_pids=()
