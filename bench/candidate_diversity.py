@@ -1,9 +1,9 @@
 """How diverse are the option model's M candidates from one decision state, against the data's?
 
-Issue 30's question on Table IV: Algorithm 1 over M i.i.d. options (``plan --method
-doppler-iid``) falls far under diversity-guided options on the same models, and a better critic
-does not close the gap, so the candidates are suspected: M unguided samples from one state may
-all head the same way. This bench measures that directly on Maze2d.
+Table IV's question: Algorithm 1 over M i.i.d. options (``plan --method doppler-iid``) can
+fall under diversity-guided options on the same models for two reasons, the critic or the
+candidates; M unguided samples from one state may all head the same way. This bench measures
+the candidates' spread directly on Maze2d, against the data's own windows from that state.
 
 Decision states: ``--states N`` of the states a planner actually decided at, read from a plan
 file (``--plans``, ``doppler plan``'s JSONL: each record's ``states`` at its

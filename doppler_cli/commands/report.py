@@ -32,7 +32,7 @@ from doppler_cli.commands._options import force_option
               help="Draw the trajectory figures (the paper's Fig. 2) and satisfaction bars.")
 @click.option("--videos/--no-videos", default=True, show_default=True,
               help="Show the rollout videos found next to the inputs (RESULTS.videos/, from "
-                   "`rollout --videos N`) in report.html.")
+                   "`rollout --video N`) in report.html.")
 @force_option
 def report_command(results: tuple[str, ...], episodes_file: str | None, output: str,
                    paper: bool, reference: str | None, figures: bool, videos: bool,

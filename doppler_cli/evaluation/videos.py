@@ -136,7 +136,7 @@ def write_episode_video(path: str | os.PathLike[str], env: Env, obs: np.ndarray,
 
 
 def videos_dir(results: str | os.PathLike[str]) -> Path:
-    """Where ``doppler rollout --videos N`` puts the videos of a results input: next to it,
+    """Where ``doppler rollout --video N`` puts the videos of a results input: next to it,
     ``RESULTS.videos/`` (a sharded run's parts' in one subfolder each)."""
     p = Path(results)
     return p.with_name(p.name + ".videos")

@@ -73,8 +73,8 @@ def sampling_steps_setting(k: int | None, models: Models, *,
 
 
 def critic_variant_settings(models: Models) -> dict[str, Any]:
-    """The settings entries that name a critic trained with a non-default option (issue 30's
-    ``train-critic --option-labels`` and ``--clip-target``), so a report never pools its
+    """The settings entries that name a critic trained with a non-default option
+    (``train-critic --option-labels`` and ``--clip-target``), so a report never pools its
     episodes with those of the default critic: ``critic_inputs: labels`` when the critic
     reads the options' labels, ``critic_target: clipped`` when its Bellman targets were
     clipped; ``{}`` for a default critic or a method without one (records as before)."""
