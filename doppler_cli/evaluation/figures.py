@@ -209,7 +209,9 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
             if paper:
                 pv = [paper_numbers(g.env_id, g.method, g.condition).get(split, {}).get(metric)
                       if paper_comparable(g.method, g.settings) else None for g in groups]
-                ys = [p[0] if p else np.nan for p in pv]
+                # a diamond only over a bar: a group not run on this split shows no paper figure
+                ys = [p[0] if p and not np.isnan(m) else np.nan
+                      for p, m in zip(pv, means, strict=True)]
                 ax.scatter(pos, ys, marker="D", s=14, color="black", zorder=3,
                            label="paper" if k == 0 else None)
             k += 1

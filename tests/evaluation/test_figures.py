@@ -1,6 +1,6 @@
-"""The satisfaction bars' tick labels: long row labels (a method with its settings) wrap at
-spaces into lines no wider than the label width, keeping every word, so the labels of
-neighbouring groups do not overlap."""
+"""The satisfaction bars: long row labels (a method with its settings) wrap at spaces into
+lines no wider than the label width, keeping every word, so the labels of neighbouring groups
+do not overlap; the paper's figures stand only over bars that were run."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from itertools import pairwise
 from types import SimpleNamespace
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PathCollection
 
 from doppler_cli.evaluation import figures
 from doppler_cli.evaluation.figures import BAR_LABEL_WIDTH, satisfaction_bars, wrap_label
@@ -73,3 +75,49 @@ def test_the_bars_tick_labels_do_not_overlap(tmp_path, monkeypatch):
     for a, b in pairwise(boxes):
         assert a.x1 < b.x0, (a, b)
     assert all("\n" in t.get_text() for t in ax.get_xticklabels())
+
+
+@dataclass
+class SplitGroup:
+    """A group rolled out on some splits only (no episodes: means None, as a summary gives)."""
+    env_id: str
+    label: str
+    method: str
+    ran: tuple[str, ...]
+    condition: str = "nominal"
+    settings: dict | None = None
+
+    def summary(self, split: str) -> dict:
+        if split not in self.ran:
+            return {"plan_sat": {"mean": None, "std": None},
+                    "roll_sat": {"mean": None, "std": None}}
+        return {"plan_sat": {"mean": 90.0, "std": 1.0}, "roll_sat": {"mean": 80.0, "std": 2.0}}
+
+
+def test_the_paper_figure_is_drawn_only_over_a_bar(tmp_path, monkeypatch):
+    """A paper-method group run on the test split only gets no diamond on the train split's
+    positions, where it has no bar (the paper's Table I has train figures for doppler)."""
+    made = {}
+    real = figures._plt()
+
+    def subplots(*args, **kw):
+        made["fig"], made["ax"] = real.subplots(*args, **kw)
+        return made["fig"], made["ax"]
+
+    monkeypatch.setattr(figures, "_plt", lambda: SimpleNamespace(subplots=subplots,
+                                                                 close=real.close))
+    groups = [SplitGroup("maze2d-medium", "doppler", "doppler", ("train", "test"), settings={}),
+              SplitGroup("maze2d-medium", "doppler", "doppler", ("test",), settings={})]
+    report = SimpleNamespace(groups=groups, splits=["train", "test"])
+    satisfaction_bars(report, tmp_path / "bars.png", paper=True)
+    ax = made["ax"]
+    # one scatter of diamonds per split x metric, a point per group (None where not drawn)
+    diamonds = [[None if np.ma.is_masked(y) or not np.isfinite(y) else float(y)
+                 for y in c.get_offsets()[:, 1]]
+                for c in ax.collections if isinstance(c, PathCollection)]
+    assert len(diamonds) == 4
+    train, test = diamonds[:2], diamonds[2:]
+    for d in train:  # the first group shows the paper's train figure, the second none
+        assert d[0] is not None and d[1] is None
+    for d in test:
+        assert None not in d
