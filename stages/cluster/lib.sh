@@ -24,6 +24,8 @@ cl_load() {
   data="$OUT/data" closure="$OUT/closure.json"
   # submit.sh --critic-flags: train-critic's flags instead of the domain's CRITIC_FLAGS table
   if [[ -n "${CRITIC_FLAGS_SET:-}" ]]; then critic_flags=$CRITIC_FLAGS_GIVEN; fi
+  # submit.sh --option-model-flags: the option model's instead of the DIFFUSION_FLAGS table
+  if [[ -n "${OPTION_MODEL_FLAGS_SET:-}" ]]; then option_model_flags=$OPTION_MODEL_FLAGS_GIVEN; fi
   export DOPPLER
 }
 

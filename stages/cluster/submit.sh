@@ -23,6 +23,8 @@
 #   --no-perturb, --control-noise X (quadruped)   as in stages/DOMAIN.sh --help
 #   --critic-flags "FLAGS"   train-critic's flags instead of the domain's CRITIC_FLAGS table,
 #                        as in stages/DOMAIN.sh --help (e.g. "--steps 12000": rows only)
+#   --option-model-flags "FLAGS"   train-diffusion's flags of the option model instead of the
+#                        domain's DIFFUSION_FLAGS table, as in stages/DOMAIN.sh --help
 #   --collect-shards N   collect array size (default 8)
 #   --rollout-shards N   tasks of each rollout array (default 32; at most the stream's chunks:
 #                        ceil(tasks x starts / --rollout-batch))
@@ -48,12 +50,12 @@ here="$root/stages/cluster"
 usage_error() { echo "submit.sh: $* (try --help)" >&2; exit 2; }
 
 domain="" c_env="" c_preset=small c_out="" c_seeds="0" c_methods="" c_tasks="" c_starts=""
-c_collect="" c_dsteps="" c_csteps="" c_video=2 c_perturb=1 c_noise="" c_cflags=()
+c_collect="" c_dsteps="" c_csteps="" c_video=2 c_perturb=1 c_noise="" c_cflags=() c_oflags=()
 collect_shards=8 rollout_shards=32 rollout_batch=64 nodes=1 gpus=1 device=auto c_threads=""
 local_mode="" local_jobs=1 dry=0 sbatch_args=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
-    -h|--help) sed -n '2,43p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,45p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     --local) local_mode=1; shift; continue ;;
     --dry-run) dry=1; shift; continue ;;
     --no-perturb) c_perturb=0; shift; continue ;;
@@ -66,6 +68,7 @@ while [[ $# -gt 0 ]]; do
     --starts) c_starts=$2 ;; --collect-steps) c_collect=$2 ;; --diffusion-steps) c_dsteps=$2 ;;
     --critic-steps) c_csteps=$2 ;; --video) c_video=$2 ;; --control-noise) c_noise=$2 ;;
     --critic-flags) c_cflags=(--critic-flags "$2") ;;
+    --option-model-flags) c_oflags=(--option-model-flags "$2") ;;
     --collect-shards) collect_shards=$2 ;; --rollout-shards) rollout_shards=$2 ;;
     --rollout-batch) rollout_batch=$2 ;; --nodes) nodes=$2 ;; --gpus) gpus=$2 ;;
     --device) device=$2 ;; --threads) c_threads=$2 ;; --local-jobs) local_jobs=$2 ;;
@@ -97,7 +100,7 @@ for pair in "tasks:$c_tasks" "starts:$c_starts" "methods:$c_methods" "collect-st
   [[ -n "${pair#*:}" ]] && wrapper_args+=("--${pair%%:*}" "${pair#*:}")
 done
 (( c_perturb )) || wrapper_args+=(--no-perturb)
-wrapper_args+=("${c_cflags[@]}")
+wrapper_args+=("${c_cflags[@]}" "${c_oflags[@]}")
 PIPELINE_NAME="cluster/submit.sh ($domain)"
 pl_parse_flags "${wrapper_args[@]}"
 threads=$c_threads
@@ -150,7 +153,9 @@ cfg="$out/cluster.env"
             "COLLECT_SHARDS=$collect_shards" "ROLLOUT_SHARDS=$rollout_shards" \
             "ROLLOUT_BATCH=$rollout_batch" "DIFFUSION_STEPS=$diffusion_steps" \
             "CRITIC_STEPS=$critic_steps" "CRITIC_FLAGS_SET=${critic_flags+1}" \
-            "CRITIC_FLAGS_GIVEN=${critic_flags:-}" "VIDEO=$video" "PERTURB=$perturb" \
+            "CRITIC_FLAGS_GIVEN=${critic_flags:-}" \
+            "OPTION_MODEL_FLAGS_SET=${option_model_flags+1}" \
+            "OPTION_MODEL_FLAGS_GIVEN=${option_model_flags:-}" "VIDEO=$video" "PERTURB=$perturb" \
             "CONTROL_NOISE=$control_noise" "NPROC=$(( gpus > 0 ? gpus : 1 ))" \
             "DEVICE=$device" "THREADS=${threads}"; do
     printf '%s=%q\n' "${kv%%=*}" "${kv#*=}"

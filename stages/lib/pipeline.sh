@@ -28,7 +28,9 @@
 #                                            trained models' come before --diffusion-steps and
 #                                            --critic-steps, DIFFUSION_FLAGS' for the option
 #                                            model and the policy alike, so a table's --steps is
-#                                            a default: pl_role_flags)
+#                                            a default: pl_role_flags). --option-model-flags
+#                                            replaces DIFFUSION_FLAGS for the option model only,
+#                                            --critic-flags CRITIC_FLAGS
 #     PLAN_MODEL_FLAGS                       train-diffusion flags of RUN/plan.pt (after
 #                                            --diffusion-steps, so its own --steps wins)
 #   METHOD_PLAN_FLAGS (optional) plan flags of one method, keyed by METHOD/ENV/PRESET,
@@ -55,8 +57,8 @@
 # Each method needs model roles, which the installed doppler lists (`doppler methods`: each
 # role's file in RUN/, the command that trains it, the models that training reads). The
 # pipeline trains a role only when a requested method needs it, with the role's preset tables:
-#   diffusion  DIFFUSION_FLAGS (at the option horizon of the preset)
-#   critic     CRITIC_FLAGS
+#   diffusion  DIFFUSION_FLAGS (at the option horizon of the preset), or --option-model-flags
+#   critic     CRITIC_FLAGS, or --critic-flags
 #   plan       PLAN_HORIZON, PLAN_MODEL_FLAGS (the long-horizon baselines' model)
 #   regressor  REGRESSOR_FLAGS
 #   policy     POLICY_HORIZON, DIFFUSION_FLAGS (diffusion-policy)
@@ -129,11 +131,20 @@ Flags (each overrides the preset's value):
   --critic-steps N            training steps of the option critic
   --critic-flags "FLAGS"      train-critic's flags instead of the domain's preset table
                               (CRITIC_FLAGS), e.g. "--steps 12000" for a critic that reads an
-                              option's rows only where the table adds --option-labels
+                              option's rows only where the table adds --option-labels;
+                              --critic-steps comes after them, so its --steps wins
+  --option-model-flags "FLAGS"
+                              train-diffusion's flags of the option model (diffusion.pt)
+                              instead of the domain's preset table (DIFFUSION_FLAGS; the
+                              policy and the long-horizon plan model keep theirs), e.g.
+                              "--inpaint position" for options conditioned on the start
+                              position only; --diffusion-steps comes after them, so its
+                              --steps wins
   --lr-schedule constant|cosine
                               learning-rate schedule of the diffusion models and the critic
                               (default: the trainers' constant); cosine decays the rate to 0
-                              over the steps, for runs shortened with the two flags above
+                              over the steps, for runs shortened with --diffusion-steps and
+                              --critic-steps
   --video N                   mp4 of the first N episodes of each rollout (default 2)
   --jobs N                    rollouts run in parallel (default 2, one thread each)
   --threads N                 torch threads of the training stages (default 1: on a shared
@@ -173,8 +184,10 @@ pl_value() { pl_lookup "$1" "$cur_env/$preset" "$preset"; }
 # DIFFUSION_FLAGS models' (the option model and Diffusion Policy's policy, which share that
 # table), the critic's and the regressor's table first, so a table's --steps is a default the
 # step counts override; the long-horizon plan model's after them, so PLAN_MODEL_FLAGS'
-# schedule wins. The local pipeline and the cluster's train job both build their commands
-# with it.
+# schedule wins. The option model's table is replaced by option_model_flags and the critic's
+# by critic_flags when set (--option-model-flags, --critic-flags; set but empty: no flags),
+# still before the step counts. The local pipeline and the cluster's train job both build
+# their commands with it.
 pl_role_flags() {
   local role=$1 steps=() table extra
   case "$role" in
@@ -194,6 +207,8 @@ pl_role_flags() {
   [[ -z "${lr_schedule:-}" || $role == regressor ]] || steps+=(--lr-schedule "$lr_schedule")
   if [[ $role == critic && -n "${critic_flags+set}" ]]; then
     read -ra extra <<< "$critic_flags"
+  elif [[ $role == diffusion && -n "${option_model_flags+set}" ]]; then
+    read -ra extra <<< "$option_model_flags"
   else
     read -ra extra <<< "$(pl_value "$table")"
   fi
@@ -252,7 +267,7 @@ pl_parse_flags() {
   collect_steps="" diffusion_steps="" critic_steps="" video=2 jobs=2 threads=1 perturb=1
   lr_schedule="" force="" control_noise="" splits="${PIPELINE_DEFAULT_SPLITS:-train test}"
   pl_dry="" pl_report=1 pl_results_list="" pl_data_only=0
-  unset critic_flags
+  unset critic_flags option_model_flags
   while [[ $# -gt 0 ]]; do
     case "$1" in
       -h|--help) pipeline_usage; exit 0 ;;
@@ -265,8 +280,8 @@ pl_parse_flags() {
     local flag=$1
     case "$flag" in
       --preset|--out|--env|--seeds|--starts|--tasks|--methods|--collect-steps|\
-      --diffusion-steps|--critic-steps|--critic-flags|--lr-schedule|--video|--jobs|--threads|\
-      --splits|--results-list) ;;
+      --diffusion-steps|--critic-steps|--critic-flags|--option-model-flags|--lr-schedule|\
+      --video|--jobs|--threads|--splits|--results-list) ;;
       --control-noise) [[ -n "${PIPELINE_CONTROL_NOISE:-}" ]] ||
         pl_usage_error "--control-noise is not a flag of ${PIPELINE_NAME}" ;;
       *) pl_usage_error "unknown argument '$flag'" ;;
@@ -285,6 +300,7 @@ pl_parse_flags() {
       --diffusion-steps) diffusion_steps=$value ;;
       --critic-steps) critic_steps=$value ;;
       --critic-flags) critic_flags=$value ;;
+      --option-model-flags) option_model_flags=$value ;;
       --lr-schedule) lr_schedule=$value ;;
       --video) video=$value ;;
       --jobs) jobs=$value ;;

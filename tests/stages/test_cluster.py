@@ -104,20 +104,27 @@ def test_dry_run_maps_the_paper_protocol(tmp_path):
     assert "models: diffusion critic plan regressor" in r.err
 
 
-def _critic_flags_of_a_train_job(tmp_path, *extra):
-    """The flags train.sbatch's critic training gets: submit.sh --dry-run writes the run's
-    cluster.env, then the job's own cl_load and pl_role_flags read it back."""
+MAZE_MEDIUM = ("--domain", "maze2d", "--env", "maze2d-medium", "--methods", "doppler")
+
+
+def _train_job_flags(tmp_path, role, *extra, where=MAZE_MEDIUM):
+    """The flags train.sbatch's training of ROLE gets: submit.sh --dry-run (small preset,
+    WHERE: domain, env, methods) writes the run's cluster.env, then the job's own cl_load and
+    pl_role_flags read it back."""
     out = tmp_path / "c"
-    r = run(["bash", SUBMIT, "--dry-run", "--domain", "maze2d", "--env", "maze2d-medium",
-             "--preset", "small", "--out", out, "--methods", "doppler", *extra])
+    r = run(["bash", SUBMIT, "--dry-run", *where, "--preset", "small", "--out", out, *extra])
     assert r.code == 0, r.err
     script = (f'export CLUSTER_CONFIG="{out}/cluster.env" DOPPLER_ROOT="{ROOT}" '
               f'DOPPLER="{ROOT}/.venv/bin/doppler"; source "{ROOT}/stages/cluster/lib.sh"; '
-              'cl_load; pl_role_flags critic "$DIFFUSION_STEPS" "$CRITIC_STEPS"; '
+              f'cl_load; pl_role_flags {role} "$DIFFUSION_STEPS" "$CRITIC_STEPS"; '
               'echo "${PL_FLAGS[*]}"')
     r = run(["bash", "-c", script])
     assert r.code == 0, r.err
     return r.out.strip()
+
+
+def _critic_flags_of_a_train_job(tmp_path, *extra):
+    return _train_job_flags(tmp_path, "critic", *extra)
 
 
 def test_critic_flags_reach_the_train_job(tmp_path):
@@ -129,3 +136,26 @@ def test_critic_flags_reach_the_train_job(tmp_path):
     flags = _critic_flags_of_a_train_job(tmp_path, "--critic-flags", "--steps 500",
                                          "--critic-steps", "30")
     assert flags == "--steps 500 --steps 30"  # --critic-steps still has the last word
+
+
+PUSHT = ("--domain", "pusht", "--methods", "doppler diffusion-policy")
+
+
+def test_option_model_flags_reach_the_train_job(tmp_path):
+    """Without --option-model-flags the job trains PushT's preset option model
+    (DIFFUSION_FLAGS: 30,000 steps); with them, exactly the given flags, and Diffusion
+    Policy's policy, which shares the table, keeps it, as stages/pusht.sh does."""
+    def flags(role, *extra):
+        return _train_job_flags(tmp_path, role, *extra, where=PUSHT)
+
+    assert flags("diffusion") == "--steps 30000"
+    given = ("--option-model-flags", "--inpaint position")
+    assert flags("diffusion", *given) == "--inpaint position"
+    assert flags("policy", *given) == "--steps 30000"
+    assert flags("diffusion", "--option-model-flags", "") == ""
+    assert flags("diffusion", *given, "--diffusion-steps", "40") == (
+        "--inpaint position --steps 40")  # --diffusion-steps still has the last word
+    assert flags("critic", *given) == flags("critic")
+    r = run(["bash", SUBMIT, "--help"])
+    assert r.code == 0 and '--option-model-flags "FLAGS"' in r.out
+    assert r.out.rstrip().endswith("the rollout shards, DIR/seed-S/*.parts/.")  # all of it

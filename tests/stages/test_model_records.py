@@ -94,6 +94,36 @@ def test_other_critic_flags_stop_the_run_before_any_stage(tmp_path):
     assert (tmp_path / "out" / "timings.tsv").read_bytes() == timings
 
 
+def test_the_option_model_flags_are_recorded_and_other_ones_stop_the_run(tmp_path):
+    """--option-model-flags are part of the option model's training command, so its
+    diffusion.pt.cmd records them and a rerun with other ones (or with the table's, by leaving
+    the flag out) stops before any stage, the models kept."""
+    inpaint = ("--option-model-flags", "--inpaint position")
+    r, names = maze(tmp_path, *inpaint)
+    assert r.code == 0, r.err
+    assert names.count("train-diffusion") == 1
+    seed = tmp_path / "out" / "seed-0"
+    record = shlex.split((seed / "diffusion.pt.cmd").read_text())
+    assert record[0] == "train-diffusion"
+    assert record[record.index("--inpaint") + 1] == "position"
+    assert "--inpaint" not in (seed / "critic.pt.cmd").read_text()
+    r, names = maze(tmp_path, *inpaint)
+    assert r.code == 0 and names == [], r.err
+    saved = {p.name: p.read_bytes() for p in seed.iterdir()}
+    for extra, now in ((["--option-model-flags", "--inpaint obs"], "'--inpaint obs'"),
+                       ([], "nothing"), (["--option-model-flags", ""], "nothing"),
+                       (["--option-model-flags", "--inpaint obs", "--dry-run"],
+                        "'--inpaint obs'")):
+        r, names = maze(tmp_path, *extra)
+        assert r.code == 2, (extra, r.err)
+        assert r.err.splitlines() == [
+            f"maze2d.sh: error: {seed / 'diffusion.pt'} was trained by a different command"
+            f" (recorded in diffusion.pt.cmd: '--inpaint position' where this run has {now});"
+            " rerun with --force to retrain, or use another --out"], extra
+        assert names == [] and r.out == ""
+    assert {p.name: p.read_bytes() for p in seed.iterdir()} == saved
+
+
 def test_other_step_counts_name_the_flag_that_differs(tmp_path):
     assert maze(tmp_path, "--critic-steps", "30", "--diffusion-steps", "40")[0].code == 0
     r, _ = maze(tmp_path, "--critic-steps", "30", "--diffusion-steps", "41")

@@ -192,7 +192,8 @@ def test_help_explains_every_flag(script):
     assert r.code == 0
     for flag in ("--preset", "--out", "--env", "--seeds", "--starts", "--tasks", "--methods",
                  "--collect-steps", "--diffusion-steps", "--critic-steps", "--video", "--jobs",
-                 "--threads", "--no-perturb", "--force"):
+                 "--threads", "--no-perturb", "--force", "--critic-flags",
+                 "--option-model-flags"):
         assert f"  {flag}" in r.out, flag
     assert ("--control-noise" in r.out) == (script == "quadruped.sh")
     assert "PLAN_HORIZON" in r.out

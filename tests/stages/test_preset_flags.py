@@ -186,3 +186,68 @@ def test_the_large_maze_critic_is_chosen_the_same_way(tmp_path):
 def test_critic_steps_still_override_the_critic_flags(tmp_path):
     critic = maze_critic(tmp_path, "--critic-flags", "--steps 12000", "--critic-steps", "30")
     assert last_value(critic, "--steps") == "30" and "--option-labels" not in critic
+
+
+def dry_run_trainings(tmp_path: Path, script: str, *args: str) -> dict[str, list[str]]:
+    """The training commands a stage script's --dry-run prints for seed 0 (run nothing), by
+    the model file each writes (its -o: diffusion.pt, critic.pt, plan.pt, policy.pt, ...)."""
+    r = run(["bash", ROOT / "stages" / script, "--seeds", "0", "--out", tmp_path / "out",
+             "--dry-run", *args])
+    assert r.code == 0, r.err
+    trainings = {}
+    for line in r.out.splitlines():
+        cmd = shlex.split(line)
+        if cmd[1].startswith("train-"):
+            trainings[Path(last_value(cmd, "-o")).name] = cmd
+    assert not (tmp_path / "out").exists()
+    return trainings
+
+
+def flags_after_seed(cmd: list[str]) -> list[str]:
+    """The training's flags from the preset tables, the step counts and --option-model-flags:
+    the words between --seed S and --resume (stages/lib/pipeline.sh's order)."""
+    return cmd[cmd.index("--seed") + 2:cmd.index("--resume")]
+
+
+# PushT at the small preset: its DIFFUSION_FLAGS table ("--steps 30000") is the option model's
+# and Diffusion Policy's policy's; ltldog-s trains the long-horizon plan model.
+PUSHT_SMALL = ("pusht.sh", "--preset", "small", "--methods", "doppler diffusion-policy ltldog-s")
+
+
+def test_option_model_flags_replace_the_table_for_the_option_model_only(tmp_path):
+    table = dry_run_trainings(tmp_path, *PUSHT_SMALL)
+    given = dry_run_trainings(tmp_path, *PUSHT_SMALL, "--option-model-flags", "--inpaint position")
+    assert set(given) == {"diffusion.pt", "critic.pt", "plan.pt", "policy.pt"}
+    assert flags_after_seed(table["diffusion.pt"]) == ["--steps", "30000"]
+    # replaced, not appended: the table's --steps is gone with it
+    assert flags_after_seed(given["diffusion.pt"]) == ["--inpaint", "position"]
+    for other in ("critic.pt", "plan.pt", "policy.pt"):
+        assert given[other] == table[other], other
+        assert "--inpaint" not in given[other], other
+    assert last_value(given["policy.pt"], "--steps") == "30000"  # the policy keeps the table
+
+
+def test_diffusion_steps_still_override_the_option_model_flags(tmp_path):
+    option = dry_run_trainings(tmp_path, *PUSHT_SMALL, "--option-model-flags",
+                               "--steps 500 --inpaint position", "--diffusion-steps", "40")
+    assert flags_after_seed(option["diffusion.pt"]) == [
+        "--steps", "500", "--inpaint", "position", "--steps", "40"]
+    assert last_value(option["diffusion.pt"], "--steps") == "40"
+    assert last_value(option["policy.pt"], "--steps") == "40"
+    assert "--inpaint" not in option["policy.pt"]
+
+
+def test_empty_option_model_flags_train_the_option_model_without_the_table(tmp_path):
+    option = dry_run_trainings(tmp_path, *PUSHT_SMALL, "--option-model-flags", "")
+    assert flags_after_seed(option["diffusion.pt"]) == []
+    assert last_value(option["policy.pt"], "--steps") == "30000"
+
+
+def test_option_model_flags_and_critic_flags_are_independent(tmp_path):
+    both = dry_run_trainings(tmp_path, "maze2d.sh", "--preset", "small", "--env",
+                             "maze2d-large", "--methods", "doppler diffuser",
+                             "--option-model-flags", "--inpaint position",
+                             "--critic-flags", "--steps 12000")
+    assert flags_after_seed(both["diffusion.pt"]) == ["--inpaint", "position"]
+    assert flags_after_seed(both["critic.pt"]) == ["--steps", "12000"]
+    assert "--inpaint" not in both["plan.pt"] and "--cross-episodes" in both["plan.pt"]

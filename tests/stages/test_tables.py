@@ -275,3 +275,29 @@ def test_the_pipelines_refuse_an_unknown_split(tmp_path):
         r = run(["bash", ROOT / "stages" / script, "--splits", split, "--out", tmp_path / "o",
                  "--dry-run"], env=env)
         assert r.code == 2 and "--splits must be among" in r.err, r.err
+
+
+def test_option_model_flags_after_the_separator_reach_the_option_model_only(tmp_path):
+    """Table IV on position-conditioned options is one command: STAGE-FLAGS
+    --option-model-flags "--inpaint position" reach every seed's option model (diffusion.pt)
+    and no other training; Table I's long-horizon plan model and Table II's policy keep their
+    own flags."""
+    inpaint = ("--", "--option-model-flags", "--inpaint position")
+    r, log = tables(tmp_path, "--table", "4", "--results", tmp_path / "res", "--dry-run",
+                    *inpaint)
+    assert r.code == 0, r.err
+    options = [c for c in dry_commands(r.out, "train-diffusion")
+               if Path(value(c, "-o")).name == "diffusion.pt"]
+    assert sorted(value(c, "--seed") for c in options) == ["0", "1", "2"]
+    assert all(values(c, "--inpaint") == ["position"] for c in options)
+    critics = dry_commands(r.out, "train-critic")
+    assert len(critics) == 3 and not any("--inpaint" in c for c in critics)
+    assert str(tmp_path / "res" / "table4") in r.err
+    assert not (tmp_path / "runs").exists()
+    for table, model in (("1", "plan.pt"), ("2", "policy.pt")):
+        r, _ = tables(tmp_path, "--table", table, "--results", tmp_path / "res", "--seeds", "0",
+                      "--dry-run", *inpaint)
+        assert r.code == 0, r.err
+        trainings = {Path(value(c, "-o")).name: c for c in dry_commands(r.out, "train-diffusion")}
+        assert values(trainings["diffusion.pt"], "--inpaint") == ["position"]
+        assert "--inpaint" not in trainings[model] and "--horizon" in trainings[model]
