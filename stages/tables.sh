@@ -42,6 +42,9 @@ Flags:
                         the test starts; val: the validation task files from the validation
                         starts (another --starts-seed), into RESULTS/val/NAME/
   --out DIR             models, rollouts and full reports (default runs/tables)
+  --name NAME           the results folder's name (default table1-medium, table1-large or
+                        tableN; Table I with --env only), e.g. table4-inpaint for Table IV
+                        on other option models
   --results DIR         where the small files go (default docs/results, which holds the
                         protocol's runs only: any other preset, --seeds, --starts, --tasks or
                         STAGE-FLAGS need an explicit --results)
@@ -75,14 +78,14 @@ usage_error() { echo "tables.sh: $* (try --help)" >&2; exit 2; }
 fail() { echo "tables.sh: error: $*" >&2; exit 1; }
 
 table="" t_env="" preset=small split=test out=runs/tables results="" seeds="0 1 2" starts=10
-tasks="" lanes=2 jobs="" video=2 dry="" stage_args=()
+tasks="" lanes=2 jobs="" video=2 dry="" stage_args=() t_name=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     -h|--help) usage; exit 0 ;;
     --dry-run) dry=1; shift; continue ;;
     --) shift; stage_args=("$@"); break ;;
     --table|--env|--preset|--split|--out|--results|--seeds|--starts|--tasks|--lanes|--jobs|\
-    --video) ;;
+    --video|--name) ;;
     *) usage_error "unknown argument '$1'" ;;
   esac
   [[ $# -ge 2 ]] || usage_error "$1 needs a value"
@@ -90,6 +93,7 @@ while [[ $# -gt 0 ]]; do
     --table) table=$2 ;; --env) t_env=$2 ;; --preset) preset=$2 ;; --split) split=$2 ;;
     --out) out=$2 ;; --results) results=$2 ;; --seeds) seeds=$2 ;; --starts) starts=$2 ;;
     --tasks) tasks=$2 ;; --lanes) lanes=$2 ;; --jobs) jobs=$2 ;; --video) video=$2 ;;
+    --name) t_name=$2 ;;
   esac
   shift 2
 done
@@ -114,6 +118,12 @@ case "$table" in
   *) usage_error "--table must be 1, 2, 3 or 4, got '$table'" ;;
 esac
 [[ -z "$t_env" || $table == 1 ]] || usage_error "--env applies to --table 1 only"
+if [[ -n "$t_name" ]]; then
+  [[ $t_name =~ ^[A-Za-z0-9][A-Za-z0-9._-]*$ ]] ||
+    usage_error "--name must be a folder name (letters, digits, . _ -), got '$t_name'"
+  [[ $table != 1 || -n "$t_env" ]] ||
+    usage_error "--name needs --env with --table 1 (without it Table I makes two folders)"
+fi
 case "$preset" in tiny|small|paper) ;; *)
   usage_error "--preset must be tiny, small or paper, got '$preset'" ;; esac
 # The stage scripts' splits of each evaluation: test = the paper's (train + test LTLs; the
@@ -266,5 +276,6 @@ for e in $envs; do
     1/maze2d-large) name=table1-large ;;
     *) name=table$table ;;
   esac
+  name=${t_name:-$name}
   run_table "$e" "$name"
 done

@@ -211,7 +211,9 @@ def test_bad_flags_exit_2_with_one_line(tmp_path):
                        (["--table", "4", "--bogus"], "unknown argument '--bogus'"),
                        (["--table", "4", "--starts", "0"], "--starts must be a positive"),
                        (["--table", "4", "--preset", "tiny"], "give --results DIR"),
-                       (["--table", "4", "--seeds", "0"], "give --results DIR")]:
+                       (["--table", "4", "--seeds", "0"], "give --results DIR"),
+                       (["--table", "4", "--name", "a/b"], "--name must be a folder name"),
+                       (["--table", "1", "--name", "t1"], "--name needs --env")]:
         r, _ = tables(tmp_path, *args, "--dry-run")
         assert r.code == 2, (args, r.err)
         assert len(r.err.strip().splitlines()) == 1 and want in r.err, (args, r.err)
@@ -301,3 +303,14 @@ def test_option_model_flags_after_the_separator_reach_the_option_model_only(tmp_
         trainings = {Path(value(c, "-o")).name: c for c in dry_commands(r.out, "train-diffusion")}
         assert values(trainings["diffusion.pt"], "--inpaint") == ["position"]
         assert "--inpaint" not in trainings[model] and "--horizon" in trainings[model]
+
+
+def test_name_gives_the_results_folder_its_name(tmp_path):
+    """--name NAME: the small files go to RESULTS/NAME/ (e.g. Table IV on other option
+    models beside the default table4/), and only there."""
+    results = tmp_path / "results"
+    r, _ = tables(tmp_path, "--table", "4", "--preset", "tiny", "--results", results,
+                  "--video", "0", "--name", "table4-inpaint")
+    assert r.code == 0, r.err
+    assert [p.name for p in results.iterdir()] == ["table4-inpaint"]
+    assert (results / "table4-inpaint" / "summary.json").is_file()
