@@ -51,10 +51,9 @@ class FakeGroup:
         return {"plan_sat": {"mean": 90.0, "std": 1.0}, "roll_sat": {"mean": 80.0, "std": 2.0}}
 
 
-def test_the_bars_tick_labels_do_not_overlap(tmp_path, monkeypatch):
-    """Four groups with the long settings labels of a validation report: the drawn tick
-    labels' boxes are apart."""
-    made = {}
+def capture_axes(monkeypatch) -> dict:
+    """Make figures' pyplot hand over the figure and axes it draws on (as "fig", "ax")."""
+    made: dict = {}
     real = figures._plt()
 
     def subplots(*args, **kw):
@@ -63,6 +62,13 @@ def test_the_bars_tick_labels_do_not_overlap(tmp_path, monkeypatch):
 
     monkeypatch.setattr(figures, "_plt", lambda: SimpleNamespace(subplots=subplots,
                                                                  close=real.close))
+    return made
+
+
+def test_the_bars_tick_labels_do_not_overlap(tmp_path, monkeypatch):
+    """Four groups with the long settings labels of a validation report: the drawn tick
+    labels' boxes are apart."""
+    made = capture_axes(monkeypatch)
     groups = [FakeGroup("maze2d-large", LONG), FakeGroup("maze2d-large", "doppler"),
               FakeGroup("maze2d-large", LONG.replace("doppler", "doppler-iid")),
               FakeGroup("maze2d-large", "doppler-iid (critic_inputs=labels)")]
@@ -97,15 +103,7 @@ class SplitGroup:
 def test_the_paper_figure_is_drawn_only_over_a_bar(tmp_path, monkeypatch):
     """A paper-method group run on the test split only gets no diamond on the train split's
     positions, where it has no bar (the paper's Table I has train figures for doppler)."""
-    made = {}
-    real = figures._plt()
-
-    def subplots(*args, **kw):
-        made["fig"], made["ax"] = real.subplots(*args, **kw)
-        return made["fig"], made["ax"]
-
-    monkeypatch.setattr(figures, "_plt", lambda: SimpleNamespace(subplots=subplots,
-                                                                 close=real.close))
+    made = capture_axes(monkeypatch)
     groups = [SplitGroup("maze2d-medium", "doppler", "doppler", ("train", "test"), settings={}),
               SplitGroup("maze2d-medium", "doppler", "doppler", ("test",), settings={})]
     report = SimpleNamespace(groups=groups, splits=["train", "test"])
