@@ -42,11 +42,15 @@ declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
 # back to the start: with fewer steps Q does not yet rank progress toward the screen, and the
 # robot idles by the door.
 declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
-# The office's critic trains 12,000 steps at the small preset, twice the preset's (as Maze2d's
-# does), chosen on test-split rollouts (docs/experiments/quadruped.md, "Office: the critic
-# trained 12,000 steps"; BENCHMARKS.md, "Which run chose each setting"), to be re-chosen on
-# validation episodes. The lab keeps 6,000 (12,000 not measured there).
-declare -gA CRITIC_FLAGS=([quadruped-office/small]="--steps 12000")
+# The critic at the small preset reads the option's region labels beside its rows
+# (--option-labels, as Maze2d's; Algorithm 1 unchanged, the report labels its rows
+# critic_inputs=labels), chosen on validation episodes in both rooms (BENCHMARKS.md, Table III,
+# "Validation"; "Which run chose each setting"). The office's trains 12,000 steps, twice the
+# preset's, chosen on test-split rollouts (docs/experiments/quadruped.md, "Office: the critic
+# trained 12,000 steps"), to be re-chosen on validation; the lab keeps 6,000 (12,000 not
+# measured there). --critic-flags "" (lab) or "--steps 12000" (office) trains the rows-only one.
+declare -gA CRITIC_FLAGS=([quadruped-lab/small]="--option-labels"
+                          [quadruped-office/small]="--steps 12000 --option-labels")
 # small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -76,8 +76,11 @@ def render_table(summary: Mapping[str, Any]) -> str:
     """The markdown table of one results folder's ``summary.json``."""
     rows = summary.get("statistics") or []
     score = any(r.get("roll_score") for r in rows)
+    envs = len({r["env"] for r in rows}) > 1  # several envs (the quadruped's rooms): name each
     head = ["method", "condition", "split", "tasks × starts × seeds", "rollout sat. % [95% CI]",
             "paper (verdict)", "planning sat. % [95% CI]", "paper (verdict)"]
+    if envs:
+        head.insert(0, "env")
     if score:
         head += ["score [95% CI]", "paper (verdict)"]
     paired = any((r.get("roll_sat") or {}).get("paired") for r in rows)
@@ -99,6 +102,8 @@ def render_table(summary: Mapping[str, Any]) -> str:
         cells = [f"`{r['label']}`", r["condition"], r["split"], f"{tasks} × {starts} × {seeds}",
                  _cell(r.get("roll_sat"), 1), _paper(r.get("roll_sat"), 1),
                  _cell(r.get("plan_sat"), 1), _paper(r.get("plan_sat"), 1)]
+        if envs:
+            cells.insert(0, r["env"])
         if score:
             cells += [_cell(r.get("roll_score"), 3), _paper(r.get("roll_score"), 3)]
         if paired:

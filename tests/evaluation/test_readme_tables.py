@@ -88,3 +88,13 @@ def test_the_documents_match_the_committed_results(doc: str) -> None:
         pytest.skip(f"{doc} has no generated results block yet")
     assert update_readme(text, ROOT / "docs" / "results") == text, \
         f"{doc} drifted: python -m doppler_cli.evaluation.readme_tables --readme {doc} --write"
+
+
+def test_an_env_column_only_when_the_rows_span_several_envs() -> None:
+    assert not render_table(SUMMARY).startswith("| env |")
+    rows = [dict(r) for r in SUMMARY["statistics"]]
+    rows[0]["env"] = "quadruped-lab"
+    lines = render_table({"statistics": rows}).splitlines()
+    assert lines[0].startswith("| env | method |")
+    assert {ln.split(" | ")[0].lstrip("| ") for ln in lines[2:]} == {"quadruped-lab",
+                                                                    "maze2d-medium"}

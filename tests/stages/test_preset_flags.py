@@ -251,3 +251,12 @@ def test_option_model_flags_and_critic_flags_are_independent(tmp_path):
     assert flags_after_seed(both["diffusion.pt"]) == ["--inpaint", "position"]
     assert flags_after_seed(both["critic.pt"]) == ["--steps", "12000"]
     assert "--inpaint" not in both["plan.pt"] and "--cross-episodes" in both["plan.pt"]
+
+
+@pytest.mark.parametrize(("room", "steps"), [("quadruped-lab", None),
+                                             ("quadruped-office", "12000")])
+def test_the_quadruped_critic_reads_option_labels_at_the_small_preset(tmp_path, room, steps):
+    log = run_to_critic(tmp_path, ROOT / "stages" / "quadruped.sh", "--preset", "small",
+                        "--env", room, "--out", tmp_path / "out")
+    (critic,) = commands(log, "train-critic")
+    assert "--option-labels" in critic and last_value(critic, "--steps") == steps
