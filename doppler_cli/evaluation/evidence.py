@@ -29,7 +29,7 @@ from typing import Any
 from .metrics import paper_comparable
 from .stats import Estimate, bootstrap_rate, paired_difference, versus_paper
 
-__all__ = ["PAPER_METHOD", "QUANTITIES", "evidence_rows"]
+__all__ = ["PAPER_METHOD", "QUANTITIES", "evidence_rows", "reference_labels"]
 
 PAPER_METHOD = "doppler"
 QUANTITIES = (("plan_sat", "plan"), ("roll_sat", "rollout"), ("roll_score", "rollout"))
@@ -88,6 +88,21 @@ def _references(values: Mapping[tuple[Any, ...], Any], label_of: Any,
         if len(keys) == 1 or len(plain) == 1:
             refs[where] = keys[0] if len(keys) == 1 else plain[0]
     return refs
+
+
+def reference_labels(statistics: Sequence[Mapping[str, Any]], reference: str | None = None
+                     ) -> dict[tuple[str, str, str], str]:
+    """(env, condition, split) -> the label of its paired reference row, from the rows of a
+    report's statistics (:func:`evidence_rows`' output, as ``summary.json`` keeps them): the
+    same choice the report made, so a rendering of the table can mark the reference row."""
+    labels = {}
+    for r in statistics:
+        settings = json.dumps(r.get("settings") or {}, sort_keys=True)
+        labels[(r["env"], r["method"], settings, r["condition"], r["split"])] = r["label"]
+    by_setting = {(k[1], k[2]): label for k, label in labels.items()}
+    refs = _references(labels, lambda m, st: by_setting[(m, json.dumps(st, sort_keys=True))],
+                       reference)
+    return {where: labels[key] for where, key in refs.items()}
 
 
 def evidence_rows(rows: Sequence[Mapping[str, Any]], paper_numbers: Any, label_of: Any,

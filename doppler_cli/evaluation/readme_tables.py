@@ -28,6 +28,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from .evidence import reference_labels
+
 __all__ = ["BLOCK", "render_table", "update_readme"]
 
 BLOCK = re.compile(r"(<!-- results:(?P<name>[A-Za-z0-9_./-]+) -->\n)(?P<body>.*?)"
@@ -51,27 +53,6 @@ def _signed(q: Mapping[str, Any]) -> str:
     return f"{q['mean']:+.1f} [{q['ci_low']:+.1f}, {q['ci_high']:+.1f}]"
 
 
-def _reference_labels(summary: Mapping[str, Any]) -> dict[tuple[str, str, str], str]:
-    """(env, condition, split) -> the label of the row the paired differences are taken to:
-    the label the report was given (``paired_reference``), else the paper's method as
-    :func:`.evidence._references` picks it (the one ``doppler`` row at the paper's settings,
-    or among several the one labelled plainly ``doppler``)."""
-    named = summary.get("paired_reference")
-    groups: dict[tuple[str, str, str], list[str]] = {}
-    for r in summary.get("statistics") or []:
-        if named is not None:
-            ok = r["label"] == named
-        else:
-            ok = r.get("method") == "doppler" and bool(r.get("paper_method"))
-        if ok:
-            groups.setdefault((r["env"], r["condition"], r["split"]), []).append(r["label"])
-    refs = {}
-    for where, labels in groups.items():
-        if len(labels) == 1 or labels.count("doppler") == 1:
-            refs[where] = labels[0] if len(labels) == 1 else "doppler"
-    return refs
-
-
 def render_table(summary: Mapping[str, Any]) -> str:
     """The markdown table of one results folder's ``summary.json``."""
     rows = summary.get("statistics") or []
@@ -86,7 +67,7 @@ def render_table(summary: Mapping[str, Any]) -> str:
     paired = any((r.get("roll_sat") or {}).get("paired") for r in rows)
     if paired:
         head += ["paired rollout Δ to the reference [95% CI]"]
-        refs = _reference_labels(summary)
+        refs = reference_labels(rows, summary.get("paired_reference"))
         compared = {(r["env"], r["condition"], r["split"]) for r in rows
                     if (r.get("roll_sat") or {}).get("paired")}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -649,6 +649,10 @@ pl_check_splits() {
   done
 }
 
+# pl_env_dir ENV N: ENV's folder of a run over N envs: --out itself for one env, --out/ENV for
+# several (the quadruped's rooms).
+pl_env_dir() { if (( $2 > 1 )); then echo "$out/$1"; else echo "$out"; fi; }
+
 # pl_env_pipeline ENV DIR: data, closure, models, plans and rollouts of one env.
 pl_env_pipeline() {
   cur_env=$1
@@ -751,14 +755,13 @@ pipeline_main() {
   pl_check_variants "$envs"
   pl_check_splits "$envs"
   out=${out:-runs/$env-$preset}
-  local e n=0
+  local e d n=0
   for e in $envs; do n=$((n + 1)); done
   # Models trained by other flags stop the run here, before anything is written (also with
   # --data-only, so that a table's first call finds them before its lanes start).
   for e in $envs; do
-    cur_env=$e
-    if (( n > 1 )); then pl_check_models "$out/$e" "$out/$e/data.zarr"
-    else pl_check_models "$out" "$out/data.zarr"; fi
+    cur_env=$e d=$(pl_env_dir "$e" "$n")
+    pl_check_models "$d" "$d/data.zarr"
   done
   cur_env=${envs%% *}
   if [[ -n "$pl_dry" ]]; then
@@ -780,8 +783,9 @@ pipeline_main() {
   results=()
   stages_run=0
   for e in $envs; do
-    if (( n > 1 )); then prefix="$e: "; pl_env_pipeline "$e" "$out/$e"
-    else prefix=""; pl_env_pipeline "$e" "$out"; fi
+    prefix=""
+    if (( n > 1 )); then prefix="$e: "; fi
+    pl_env_pipeline "$e" "$(pl_env_dir "$e" "$n")"
   done
   if (( pl_data_only )); then
     echo "== done: the data and the closure (--data-only)" >&2
