@@ -296,8 +296,10 @@ class TwinCritic(nn.Module):
         """(Q1, Q2) of normalized states (B, S), option features (B, O), formulas as a graph
         batch with each row's graph number ``formula_pos`` (B,)."""
         e1, e2 = self.embed(graph)
-        return (self.q1.value(state, option, e1[formula_pos]),
-                self.q2.value(state, option, e2[formula_pos]))
+        # e[formula_pos] as index_select: rows repeat, and its backward (index_add_) sums
+        # them in row order at any thread count (advanced indexing's sums in thread order).
+        return (self.q1.value(state, option, e1.index_select(0, formula_pos)),
+                self.q2.value(state, option, e2.index_select(0, formula_pos)))
 
     def embed(self, graph: GraphTensors) -> tuple[Tensor, Tensor]:
         """Formula embeddings (G, E) for Q1 and Q2 (the same tensor when shared)."""

@@ -192,11 +192,15 @@ class RelationalConv(nn.Module):
                   weight: Tensor) -> Tensor:
         """The layer given :meth:`edge_norm` and :meth:`stacked_weight`, which a caller
         applying it several times to one graph computes once."""
-        n = x.shape[0]
+        n, r = x.shape[0], self.num_relations
         c_out = self.out_channels
-        hw = (x @ weight).view(n, self.num_relations, c_out)  # every node, every relation
+        hw = (x @ weight).view(n * r, c_out)  # row i * r + t: node i under relation t
         src, dst = edge_index[0], edge_index[1]
-        msg = hw[src, edge_type] * norm[:, None]
+        # The rows hw[src, edge_type] as index_select, not advanced indexing: a node sends
+        # along many edges, and the backward of advanced indexing with repeated indices
+        # (index_put_ with accumulate) sums them in thread order on CPU; index_select's
+        # (index_add_) sums in edge order at any thread count.
+        msg = hw.index_select(0, src * r + edge_type) * norm[:, None]
         out = torch.zeros(n, c_out, dtype=x.dtype, device=x.device).index_add_(0, dst, msg)
         out = out + x @ self.root
         return out + self.bias
@@ -241,4 +245,5 @@ class FormulaEncoder(nn.Module):
         for _ in range(self.layers):
             h = torch.tanh(self.conv.propagate(torch.cat([h, h0], dim=1), graph.edge_index,
                                                graph.edge_type, norm, weight))
-        return h[graph.root]
+        # The rows h[graph.root] (roots repeat under select()), gathered as in propagate.
+        return h.index_select(0, graph.root)
