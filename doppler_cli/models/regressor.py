@@ -204,8 +204,10 @@ class SatisfactionRegressor(nn.Module):
 
     def forward(self, x_t: Tensor, t: Tensor, graph: GraphTensors, formula_pos: Tensor
                 ) -> Tensor:
-        """Logits (B,) for formulas given as a graph batch and each row's graph ``formula_pos``."""
-        return self.logits(x_t, t, self.embed(graph)[formula_pos])
+        """Logits (B,) for formulas given as a graph batch and each row's graph ``formula_pos``
+        (gathered with ``index_select``: its backward sums repeated rows in index order, so
+        training is the same bytes at any thread count, as the critic's)."""
+        return self.logits(x_t, t, self.embed(graph).index_select(0, formula_pos))
 
     @torch.no_grad()
     def predict(self, traj_n: Tensor, formulas: Sequence[Formula | str], t: int = 0) -> Tensor:
