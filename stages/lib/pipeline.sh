@@ -78,8 +78,11 @@
 # other split's from plan's default, PL_TEST_STARTS_SEED, so no test start is ever used to
 # choose a setting.
 #
-# Reruns skip every stage whose output exists (training and rollouts resume from their saved
-# state with --resume); --force reruns all of them. A model is skipped only when its MODEL.cmd
+# Reruns skip every stage whose output exists and is not older than its inputs (make's rule,
+# file times: a plan stream's are the models its method plans with, a rollout's its plan
+# stream, a model's the models its training reads; done_already), redo the others (training and
+# rollouts resume from their saved state with --resume, unless that state is older than an
+# input); --force reruns all of them. A model is skipped only when its MODEL.cmd
 # is the command the run would train it with now: a model trained with other flags stops the
 # run before any stage (exit 2, one line; the model is kept), and a model without MODEL.cmd
 # (made before the pipeline recorded them) is kept with a warning that its flags cannot be
@@ -161,7 +164,8 @@ Flags (each overrides the preset's value):
 
 Preset defaults (tiny / small / paper):
 $(pl_preset_table)
-A rerun skips the stages whose outputs exist and resumes interrupted training and rollouts;
+A rerun skips the stages whose outputs exist (redoing one older than a model or plan it was
+made from) and resumes interrupted training and rollouts;
 a model trained with other flags than this run's (its MODEL.cmd) stops it: --force retrains.
 Stage times go to DIR/timings.tsv, each stage's stdout to DIR/logs/.
 EOF
@@ -560,14 +564,61 @@ stage() {
   echo "   $name: $((SECONDS - t0)) s" >&2
 }
 
-# done_already FILE: true (skip the stage) when FILE exists and --force was not given.
+# done_already FILE [INPUT...]: true (skip the stage) when FILE exists, --force was not given
+# and FILE is up to date, make's rule: no INPUT (a file FILE was made from) is newer than FILE
+# (bash -nt, modification times) or remade by this run (PL_REMADE: a dry run writes nothing,
+# and a coarse clock can give a remade input FILE's own time). An out-of-date FILE is redone,
+# with one stderr line naming the input and PL_REPLACE=--force (the stage replaces FILE through
+# its own atomic write); else PL_REPLACE is the run's --force or nothing. A stage that is not
+# skipped marks FILE remade, for the stages made from it.
+declare -gA PL_REMADE=()
 done_already() {
-  if [[ -z "$force" && -e "$1" ]]; then
-    echo "-- skip: ${1#"$out"/} exists" >&2
-    return 0
+  local f=$1 input
+  shift
+  PL_REPLACE=$force
+  if [[ -z "$force" && -e "$f" ]]; then
+    for input in "$@"; do
+      if [[ -n "${PL_REMADE[$input]:-}" ]]; then
+        echo "-- redo: ${f#"$out"/}: this run remakes ${input#"$out"/}" >&2
+      elif [[ $input -nt $f ]]; then
+        echo "-- redo: ${f#"$out"/} is older than ${input#"$out"/}" >&2
+      else
+        continue
+      fi
+      PL_REPLACE=--force
+      break
+    done
+    if [[ -z "$PL_REPLACE" ]]; then
+      echo "-- skip: ${f#"$out"/} exists" >&2
+      return 0
+    fi
   fi
+  PL_REMADE[$f]=1
   stages_run=$((stages_run + 1))
   return 1
+}
+
+# pl_resume_flags STATE INPUT...: PL_RUN_FLAGS, the flags of a resumable stage that
+# done_already did not skip: --resume (continue from STATE, the training state or the finished
+# rollout chunks an interrupted run left), unless that would continue work made from an older
+# input: --force without --resume (a run from scratch, replacing the output and STATE) with
+# --force, when the output is redone (PL_REPLACE) and when STATE is older than an INPUT or one
+# this run remade (one stderr line).
+pl_resume_flags() {
+  local state=$1 input
+  shift
+  PL_RUN_FLAGS=(--force)
+  [[ -z "$PL_REPLACE" ]] || return 0
+  if [[ -e "$state" ]]; then
+    for input in "$@"; do
+      if [[ -n "${PL_REMADE[$input]:-}" || $input -nt $state ]]; then
+        echo "-- redo: ${state#"$out"/} (an unfinished run) is older than" \
+          "${input#"$out"/}: not resumed" >&2
+        return 0
+      fi
+    done
+  fi
+  PL_RUN_FLAGS=(--resume)
 }
 
 # bg NAME CMD...: a stage in the background, at most --jobs at a time.
@@ -591,15 +642,21 @@ pl_cleanup() {
 }
 
 # -- the pipeline -----------------------------------------------------------------------------
-# pl_train_role ROLE RUN SEED: train the model of ROLE into RUN (skipped when there).
+# pl_train_role ROLE RUN SEED: train the model of ROLE into RUN (skipped when there and not
+# older than its inputs).
+# Its inputs are the models its training reads (ROLE_NEEDS: the critic's option model); the
+# dataset and the closure are left out: they are deterministic, and one recollected (deleted to
+# save space) is the same bytes, which need no retraining. Its resume state is MODEL.train.pt.
 pl_train_role() {
-  local role=$1 run=$2 seed=$3 resume=()
-  [[ -n "$force" ]] || resume=(--resume)
+  local role=$1 run=$2 seed=$3 need model inputs=()
   pl_role_flags "$role" "$diffusion_steps" "$critic_steps"
   pl_train_command "$role" "$run"
-  done_already "$run/${ROLE_FILE[$role]}" && return 0
+  model="$run/${ROLE_FILE[$role]}"
+  for need in ${ROLE_NEEDS[$role]}; do inputs+=("$run/${ROLE_FILE[$need]}"); done
+  done_already "$model" "${inputs[@]}" && return 0
+  pl_resume_flags "${model%.pt}.train.pt" "${inputs[@]}"
   stage "${prefix}train-$role seed $seed" "$DOPPLER" "${PL_CMD[@]}" --preset "$preset" \
-    --threads "$threads" --seed "$seed" "${PL_FLAGS[@]}" "${resume[@]}" $force
+    --threads "$threads" --seed "$seed" "${PL_FLAGS[@]}" "${PL_RUN_FLAGS[@]}"
   [[ -n "$pl_dry" ]] && return 0
   pl_record "${run%/*}" "$seed"
   pl_write_record "$run/${ROLE_FILE[$role]}"
@@ -685,9 +742,8 @@ pl_env_pipeline() {
     --env "$cur_env" -o "$closure" $force
   (( ! pl_data_only )) || return 0
 
-  local ltl=() subset=() plan_extra=() rollout_extra perturb_extra resume=() starts_flag=()
+  local ltl=() subset=() plan_extra=() rollout_extra perturb_extra starts_flag=() models=()
   [[ -n "$tasks" ]] && subset=(--tasks "$tasks")
-  [[ -n "$force" ]] || resume=(--resume)
   read -ra rollout_extra <<< "$(pl_value ROLLOUT_FLAGS)"
   read -ra perturb_extra <<< "$(pl_value PERTURB_FLAGS)"
   local seed run role method plans r t0
@@ -699,6 +755,11 @@ pl_env_pipeline() {
     local before=$stages_run
     for method in $methods; do
       read -ra plan_extra <<< "$(pl_plan_flags "$method")"
+      # a plan stream is made from the models of RUN/ its method plans with
+      models=()
+      for role in ${METHOD_TRAINS[$(pl_method "$method")]}; do
+        models+=("$run/${ROLE_FILE[$role]}")
+      done
       for i in "${!STREAM_TAGS[@]}"; do
         local tag=${STREAM_TAGS[$i]} what="$method${STREAM_TAGS[$i]//-/ }"
         ltl=()
@@ -707,25 +768,32 @@ pl_env_pipeline() {
         [[ -z "${STREAM_STARTS_SEEDS[$i]}" ]] ||
           starts_flag=(--starts-seed "${STREAM_STARTS_SEEDS[$i]}")
         plans="$run/plans-$method$tag.jsonl"
-        done_already "$plans" || stage "${prefix}plan $what seed $seed" "$DOPPLER" plan \
-          "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" --method "${method%%+*}" \
-          --starts "$n_starts" "${starts_flag[@]}" --seed "$seed" --threads 1 "${plan_extra[@]}" \
-          -o "$plans" $force
+        done_already "$plans" "${models[@]}" || stage "${prefix}plan $what seed $seed" \
+          "$DOPPLER" plan "${ltl[@]}" "${subset[@]}" --env "$cur_env" --models "$run" \
+          --method "${method%%+*}" --starts "$n_starts" "${starts_flag[@]}" --seed "$seed" \
+          --threads 1 "${plan_extra[@]}" -o "$plans" $PL_REPLACE
+        # A rollout is made from its plan stream. Its results dataset is written whole into a
+        # temporary folder once the episodes have run, then renamed into place (write_dataset),
+        # so the folder's own time is that of the write, after the plan was read: -nt compares
+        # it. Its resume state, the finished chunks, is the sibling folder .NAME.partial.
         local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
-          "${rollout_extra[@]}" "${resume[@]}" $force)
+          "${rollout_extra[@]}")
         r="$run/rollout-$method$tag.zarr"
-        done_already "$r" || bg "${prefix}rollout $what seed $seed" "${rollout[@]}" -o "$r"
+        done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
+          bg "${prefix}rollout $what seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" -o "$r"; }
         results+=("$r")
         if (( perturb )); then
           r="$run/rollout-$method$tag-perturb.zarr"
-          done_already "$r" || bg "${prefix}rollout $what perturb seed $seed" "${rollout[@]}" \
-            --perturb "${perturb_extra[@]}" -o "$r"
+          done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
+            bg "${prefix}rollout $what perturb seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" \
+              --perturb "${perturb_extra[@]}" -o "$r"; }
           results+=("$r")
         fi
         if [[ -n "$control_noise" ]]; then
           r="$run/rollout-$method$tag-noise.zarr"
-          done_already "$r" || bg "${prefix}rollout $what noise seed $seed" "${rollout[@]}" \
-            --control-noise "$control_noise" -o "$r"
+          done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
+            bg "${prefix}rollout $what noise seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" \
+              --control-noise "$control_noise" -o "$r"; }
           results+=("$r")
         fi
       done
@@ -781,7 +849,7 @@ pipeline_main() {
     "$NEEDED; splits $splits; out $out${pl_dry:+ (dry run)}" >&2
 
   results=()
-  stages_run=0
+  stages_run=0 PL_REMADE=()
   for e in $envs; do
     prefix=""
     if (( n > 1 )); then prefix="$e: "; fi
