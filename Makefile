@@ -23,9 +23,16 @@ $(STAMP): setup.cfg pyproject.toml constraints.txt
 	touch $(STAMP)
 
 # The main job: the Maze2d pipeline (collect -> label -> closure -> train-diffusion ->
-# train-critic -> plan -> rollout -> report) on a small default. Override with e.g.
-# make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small".
-DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo
+# train-critic -> plan -> rollout -> report) on a small default: doppler on 20 train and 20
+# test tasks x 2 starts, nominal and perturbed, one model seed, the small preset's networks
+# on a shorter training (the option model 5,000 steps on a cosine rate, the label-reading
+# critic 4,000 at lr 1e-3; measured on validation episodes against the preset's own training
+# in BENCHMARKS.md, "Training budget"), both cores on each training. Override with e.g.
+# make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small"
+# (the preset's own training, about an hour).
+DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo --methods doppler \
+	--diffusion-steps 5000 --option-model-flags "--lr-schedule cosine" \
+	--critic-flags "--option-labels --lr 1e-3" --critic-steps 4000 --threads 2
 
 # MuJoCo renders only the rollout videos here (the simulator needs no GL), so without
 # headless GL the demo warns once and runs with --video 0 instead of failing at the first
@@ -34,7 +41,7 @@ demo: $(STAMP)
 	@video=; if ! $(BIN)/python -c "$$GL_PROBE" >/dev/null 2>&1; then video="--video 0"; \
 	  echo "warning: MuJoCo cannot render off-screen (no EGL or OSMesa): the demo runs without" \
 	    "videos (--video 0); 'sudo make system-deps' installs $(GL_PACKAGES)" >&2; fi; \
-	echo "PATH=$(CURDIR)/$(BIN):\$$PATH bash stages/maze2d.sh $(DEMO_ARGS) $$video" >&2; \
+	echo 'PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS)'" $$video" >&2; \
 	PATH=$(CURDIR)/$(BIN):$$PATH bash stages/maze2d.sh $(DEMO_ARGS) $$video
 
 # Every domain's pipeline (maze2d, pusht, quadruped) at the tiny preset, side by side, with one
