@@ -28,8 +28,8 @@ $(STAMP): setup.cfg pyproject.toml constraints.txt
 # on a shorter training (the option model 5,000 steps on a cosine rate, the label-reading
 # critic 4,000 at lr 1e-3; measured on validation episodes against the preset's own training
 # in BENCHMARKS.md, "Training budget"), both cores on each training. Override with e.g.
-# make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small"
-# (the preset's own training, about an hour).
+# make demo DEMO_ARGS="--preset tiny --tasks 3 --starts 1" (a minute) or "--preset small
+# --tasks 20 --starts 2 --out runs/demo-small" (the preset's own training, about an hour).
 DEMO_ARGS ?= --preset small --tasks 20 --starts 2 --seeds 0 --out runs/demo --methods doppler \
 	--diffusion-steps 5000 --option-model-flags "--lr-schedule cosine" \
 	--critic-flags "--option-labels --lr 1e-3" --critic-steps 4000 --threads 2
