@@ -5,10 +5,11 @@ and model seeds): the *base* (today's training) and the *new* (fewer steps, anot
 or rate). Each side is a report's ``episodes.csv(.gz)`` (``doppler report`` writes one) and the
 row label to read from it; the two may come from different reports, as the two trainings'
 rows carry the same label (the label names what is deployed, not how long it trained). Per
-mode (planning, rollout) and condition it prints the seed-averaged satisfaction of each side
+mode (plan, rollout) and condition it prints the seed-averaged satisfaction of each side
 with its task-bootstrap 95% interval, and the paired difference new − base with its interval
-(the statistics of ``doppler report``, ``evaluation.stats``). The new training holds the
-base's satisfaction when that interval reaches 0 or above.
+(the statistics of ``doppler report``, ``evaluation.stats``), all on the (seed, task, start)
+episodes both sides hold; (mode, condition) pairs only one side has are left out. The new
+training holds the base's satisfaction when that interval reaches 0 or above.
 
 With ``--base-models`` / ``--new-models`` (the seed folders, ``seed-*``) it adds each side's
 training: the optimizer steps and the wall seconds of the option model (``diffusion``) and the
@@ -40,24 +41,52 @@ from doppler_cli.evaluation.stats import Estimate, bootstrap_rate, paired_differ
 ROLES = ("diffusion", "critic")
 
 
-def read_episodes(path: str, label: str) -> dict[tuple[str, str], dict[int, dict[str, list]]]:
-    """``(mode, condition) -> seed -> task -> [1.0 | 0.0 per start, in start order]`` of the
-    rows labelled ``label``."""
+def fail(message: str) -> None:
+    """One line on stderr, exit 2 (the project's bad-input convention)."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+Keyed = dict[tuple[str, str], dict[int, dict[str, dict[int, float]]]]
+
+
+def read_episodes(path: str, label: str) -> Keyed:
+    """``(mode, condition) -> seed -> task -> start -> 1.0 | 0.0`` (satisfied or not) of the
+    rows labelled ``label``; a repeated (mode, condition, seed, task, start) is an error (two
+    runs with one label in one report cannot be told apart)."""
     opener = gzip.open if path.endswith(".gz") else open
-    rows: dict[tuple[str, str], dict[int, dict[str, list]]] = defaultdict(
-        lambda: defaultdict(lambda: defaultdict(list)))
-    found = False
-    with opener(path, "rt", newline="") as fh:
-        ordered = sorted((r for r in csv.DictReader(fh) if r["label"] == label),
-                         key=lambda r: (r["mode"], r["condition"], int(r["seed"]), r["task"],
-                                        int(r["start"])))
-    for r in ordered:
-        found = True
-        key = (r["mode"], r["condition"])
-        rows[key][int(r["seed"])][r["task"]].append(1.0 if r["verdict"] == "satisfied" else 0.0)
-    if not found:
-        sys.exit(f"error: {path}: no episode labelled '{label}'")
+    rows: Keyed = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    try:
+        with opener(path, "rt", newline="") as fh:
+            for n, r in enumerate(csv.DictReader(fh), start=2):
+                if r["label"] != label:
+                    continue
+                by_start = rows[(r["mode"], r["condition"])][int(r["seed"])][r["task"]]
+                start = int(r["start"])
+                if start in by_start:
+                    fail(f"{path}:{n}: a second episode of seed {r['seed']}, {r['task']}, start "
+                         f"{start} ({r['mode']}, {r['condition']}) under '{label}'")
+                by_start[start] = 1.0 if r["verdict"] == "satisfied" else 0.0
+    except (OSError, KeyError, ValueError) as e:
+        fail(f"{path}: not a readable episodes.csv ({e})")
+    if not rows:
+        fail(f"{path}: no episode labelled '{label}'")
     return rows
+
+
+def as_lists(keyed: dict[int, dict[str, dict[int, float]]],
+             only: dict[int, dict[str, dict[int, float]]] | None = None
+             ) -> dict[int, dict[str, list[float]]]:
+    """Per seed and task the values in start order, restricted to the (seed, task, start)
+    episodes ``only`` also holds when given (so a paired difference pairs like starts)."""
+    out: dict[int, dict[str, list[float]]] = {}
+    for seed, tasks in keyed.items():
+        for task, starts in tasks.items():
+            shared = sorted(starts if only is None else
+                            set(starts) & set(only.get(seed, {}).get(task, {})))
+            if shared:
+                out.setdefault(seed, {})[task] = [starts[s] for s in shared]
+    return out
 
 
 def _pct(e: Estimate | None) -> dict[str, float] | None:
@@ -84,7 +113,7 @@ def training(pattern: str) -> dict[str, Any]:
     """Per role, the steps and wall seconds summed over the seed folders matching ``pattern``."""
     folders = sorted(glob.glob(pattern))
     if not folders:
-        sys.exit(f"error: no seed folder matches '{pattern}'")
+        fail(f"no seed folder matches '{pattern}'")
     out: dict[str, Any] = {"folders": folders}
     for role in ROLES:
         steps = seconds = 0.0
@@ -93,19 +122,22 @@ def training(pattern: str) -> dict[str, Any]:
             model = (Path(f) / f"{role}.pt").resolve()
             rec = last_metrics(model.with_name(f"{role}.metrics.jsonl"))
             if rec is None:
-                sys.exit(f"error: {f}: no {role}.metrics.jsonl with a step record")
+                fail(f"{f}: no {role}.metrics.jsonl with a step record")
             steps += rec["step"]
             seconds += rec.get("elapsed_s", float("nan"))
         out[role] = {"steps": int(steps), "seconds": round(seconds, 1)}
     return out
 
 
-def compare(base: dict, new: dict) -> list[dict[str, Any]]:
+def compare(base: Keyed, new: Keyed) -> list[dict[str, Any]]:
+    """Per (mode, condition) both hold: each side's rate and the paired difference, all on the
+    episodes both sides hold."""
     rows = []
     for key in sorted(set(base) & set(new)):
-        d = paired_difference(new[key], base[key])
-        rows.append({"mode": key[0], "condition": key[1], "base": _pct(bootstrap_rate(base[key])),
-                     "new": _pct(bootstrap_rate(new[key])), "paired_new_minus_base": _pct(d),
+        b, n = as_lists(base[key], new[key]), as_lists(new[key], base[key])
+        d = paired_difference(n, b)
+        rows.append({"mode": key[0], "condition": key[1], "base": _pct(bootstrap_rate(b)),
+                     "new": _pct(bootstrap_rate(n)), "paired_new_minus_base": _pct(d),
                      "holds": None if d is None else d.high >= 0.0})
     return rows
 
@@ -122,7 +154,8 @@ def markdown(result: dict[str, Any]) -> str:
              "|---|---|---|---|---|---|"]
     for r in result["satisfaction"]:
         lines.append(f"| {r['mode']} | {r['condition']} | {_ci(r['base'])} | {_ci(r['new'])} | "
-                     f"{_ci(r['paired_new_minus_base'], True)} | {'yes' if r['holds'] else 'no'} |")
+                     f"{_ci(r['paired_new_minus_base'], True)} | "
+                     f"{'–' if r['holds'] is None else 'yes' if r['holds'] else 'no'} |")
     if "training" in result:
         t = result["training"]
         lines += ["", "| role | base steps | new steps | steps ratio | base s | new s | s ratio |",
@@ -145,6 +178,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--new-models", help="glob of the new side's seed folders")
     ap.add_argument("--json", action="store_true", help="print JSON instead of markdown")
     args = ap.parse_args(argv)
+    if bool(args.base_models) != bool(args.new_models):
+        fail("--base-models and --new-models go together")
     result: dict[str, Any] = {
         "base": {"episodes": args.base, "label": args.base_label},
         "new": {"episodes": args.new, "label": args.new_label},

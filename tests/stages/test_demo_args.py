@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 import shlex
+from pathlib import Path
 
 from conftest import ROOT, needs_doppler, run
 
@@ -46,4 +47,9 @@ def test_demo_trains_the_validated_budget(tmp_path):
     assert any("--perturb" in c for c in by["rollout"])
     assert any("--perturb" not in c for c in by["rollout"])
     assert {last(p, "--starts") for p in by["plan"]} == {"2"}
-    assert "--env" not in args or last(args, "--env") == "maze2d-medium"
+    assert {last(p, "--env") for p in by["plan"]} == {"maze2d-medium"}
+    # one plan stream over the train and test task files, each cut to its first 20 tasks
+    (plan,) = by["plan"]
+    files = [Path(plan[i + 1]).name for i, a in enumerate(plan[:-1]) if a == "--ltl-file"]
+    assert files == ["maze2d-until-train.txt", "maze2d-until-test.txt"]
+    assert last(plan, "--tasks") == "20"
