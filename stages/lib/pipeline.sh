@@ -602,13 +602,15 @@ done_already() {
 # done_already did not skip: --resume (continue from STATE, the training state or the finished
 # rollout chunks an interrupted run left), unless that would continue work made from an older
 # input: --force without --resume (a run from scratch, replacing the output and STATE) with
-# --force, when the output is redone (PL_REPLACE) and when STATE is older than an INPUT or one
-# this run remade (one stderr line).
+# the run's --force and when STATE is older than an INPUT or one this run remade (one stderr
+# line). An out-of-date output being redone (PL_REPLACE) gets --force, and --resume beside it
+# when a STATE newer than every input is there: an interrupted redo continues (the old output
+# stays until its replacement is written, so it is still out of date on the next rerun).
 pl_resume_flags() {
   local state=$1 input
   shift
   PL_RUN_FLAGS=(--force)
-  [[ -z "$PL_REPLACE" ]] || return 0
+  [[ -z "$force" ]] || return 0
   if [[ -e "$state" ]]; then
     for input in "$@"; do
       if [[ -n "${PL_REMADE[$input]:-}" || $input -nt $state ]]; then
@@ -619,6 +621,10 @@ pl_resume_flags() {
     done
   fi
   PL_RUN_FLAGS=(--resume)
+  if [[ -n "$PL_REPLACE" ]]; then
+    PL_RUN_FLAGS=(--force)
+    [[ ! -e "$state" ]] || PL_RUN_FLAGS=(--force --resume)
+  fi
 }
 
 # bg NAME CMD...: a stage in the background, at most --jobs at a time.

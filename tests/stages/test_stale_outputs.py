@@ -169,3 +169,17 @@ def test_a_dry_run_prints_the_stages_the_rerun_runs(tmp_path):
     assert [c[0] for c in printed] == ["plan", "rollout", "rollout", "train-critic"]
     _, log = maze(tmp_path)
     assert sorted(stage_commands(log)) == printed
+
+
+def test_an_interrupted_redo_continues_from_its_own_state(tmp_path):
+    out = tmp_path / "out"
+    maze(tmp_path)
+    seed = out / "seed-0"
+    (seed / "critic.train.pt").write_text("state")
+    age_everything(out)
+    touch(seed / "diffusion.pt")  # the option model retrained: the critic is out of date
+    touch(seed / "critic.train.pt", 200)  # the critic's redo began after it, then stopped
+    r, log = maze(tmp_path)
+    (critic,) = commands(log, "train-critic")
+    assert "--force" in critic and "--resume" in critic  # replaces critic.pt, from its state
+    assert "-- redo: seed-0/critic.pt is older than seed-0/diffusion.pt" in r.err
