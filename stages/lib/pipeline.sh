@@ -627,6 +627,17 @@ pl_resume_flags() {
   fi
 }
 
+# pl_rollout OUT NAME FLAGS...: the rollout of the caller's plan stream ($plans, the command
+# $rollout) with FLAGS into OUT, in the background, unless OUT is up to date; OUT joins the
+# caller's results. Its resume state, the finished chunks, is the sibling folder .NAME.partial.
+pl_rollout() {
+  local r=$1 name=$2
+  shift 2
+  done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
+    bg "$name" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" "$@" -o "$r"; }
+  results+=("$r")
+}
+
 # bg NAME CMD...: a stage in the background, at most --jobs at a time.
 running=0
 bg() {
@@ -784,24 +795,11 @@ pl_env_pipeline() {
         # it. Its resume state, the finished chunks, is the sibling folder .NAME.partial.
         local rollout=("$DOPPLER" rollout "$plans" --video "$video" --threads 1 \
           "${rollout_extra[@]}")
-        r="$run/rollout-$method$tag.zarr"
-        done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
-          bg "${prefix}rollout $what seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" -o "$r"; }
-        results+=("$r")
-        if (( perturb )); then
-          r="$run/rollout-$method$tag-perturb.zarr"
-          done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
-            bg "${prefix}rollout $what perturb seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" \
-              --perturb "${perturb_extra[@]}" -o "$r"; }
-          results+=("$r")
-        fi
-        if [[ -n "$control_noise" ]]; then
-          r="$run/rollout-$method$tag-noise.zarr"
-          done_already "$r" "$plans" || { pl_resume_flags "${r%/*}/.${r##*/}.partial" "$plans"
-            bg "${prefix}rollout $what noise seed $seed" "${rollout[@]}" "${PL_RUN_FLAGS[@]}" \
-              --control-noise "$control_noise" -o "$r"; }
-          results+=("$r")
-        fi
+        pl_rollout "$run/rollout-$method$tag.zarr" "${prefix}rollout $what seed $seed"
+        (( ! perturb )) || pl_rollout "$run/rollout-$method$tag-perturb.zarr" \
+          "${prefix}rollout $what perturb seed $seed" --perturb "${perturb_extra[@]}"
+        [[ -z "$control_noise" ]] || pl_rollout "$run/rollout-$method$tag-noise.zarr" \
+          "${prefix}rollout $what noise seed $seed" --control-noise "$control_noise"
       done
     done
     wait_all
