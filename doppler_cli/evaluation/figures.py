@@ -194,6 +194,7 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
                                     3.8 + _BAR_LABEL_LINE_INCHES * max(0, lines - 3)))
     x = np.arange(len(groups))
     k = 0
+    paper_in_legend = False
     for split in splits:
         light, dark = _SPLIT_COLORS.get(split, ("#cccccc", "#666666"))
         for metric, colour, what in (("plan_sat", light, "planning"),
@@ -212,8 +213,11 @@ def satisfaction_bars(report: Any, path: Path, *, paper: bool = False) -> str:
                 # a diamond only over a bar: a group not run on this split shows no paper figure
                 ys = [p[0] if p and not np.isnan(m) else np.nan
                       for p, m in zip(pv, means, strict=True)]
+                # the legend names the diamonds once, and only when one is drawn
+                shown = not all(np.isnan(y) for y in ys)
                 ax.scatter(pos, ys, marker="D", s=14, color="black", zorder=3,
-                           label="paper" if k == 0 else None)
+                           label="paper" if shown and not paper_in_legend else None)
+                paper_in_legend = paper_in_legend or shown
             k += 1
     ax.set_xticks(x)
     ax.set_xticklabels(labels, fontsize=BAR_LABEL_FONTSIZE)

@@ -119,3 +119,23 @@ def test_the_paper_figure_is_drawn_only_over_a_bar(tmp_path, monkeypatch):
         assert d[0] is not None and d[1] is None
     for d in test:
         assert None not in d
+
+
+def legend_texts(ax) -> list[str]:
+    legend = ax.get_legend()
+    return [t.get_text() for t in legend.get_texts()] if legend is not None else []
+
+
+def test_the_legend_names_the_paper_only_where_a_diamond_is_drawn(tmp_path, monkeypatch):
+    """A validation report (the paper has no val figures) draws no diamond, so its legend has
+    no 'paper' entry; a test report with one paper-method group names it once."""
+    made = capture_axes(monkeypatch)
+    val = [SplitGroup("maze2d-medium", "doppler", "doppler", ("val",), settings={})]
+    satisfaction_bars(SimpleNamespace(groups=val, splits=["val"]), tmp_path / "v.png",
+                      paper=True)
+    assert "paper" not in legend_texts(made["ax"])
+    made = capture_axes(monkeypatch)
+    test = [SplitGroup("maze2d-medium", "doppler", "doppler", ("train", "test"), settings={})]
+    satisfaction_bars(SimpleNamespace(groups=test, splits=["train", "test"]),
+                      tmp_path / "t.png", paper=True)
+    assert legend_texts(made["ax"]).count("paper") == 1
