@@ -1,0 +1,140 @@
+"""Episode budget: what a shorter step limit would have given, replayed from the episodes.
+
+An episode stops when its formula becomes true or false, or at the run's step limit
+(``plan --max-options`` × the replanning interval, or ``--max-steps``). The planner reads the
+limit only to stop, so the same episode run under a shorter limit L is the same episode cut at
+L: satisfied when it was satisfied at a step ≤ L, otherwise not (open, or violated if it was
+violated before L). This replays a report's ``episodes.csv(.gz)`` under each limit of
+``--step-limits`` (env steps; for options of k steps, the option budget × k) and prints, per
+(env, row label, mode, condition), the seed-averaged satisfaction with its task-bootstrap 95%
+interval and the paired difference to the run's own limit (the statistics of ``doppler
+report``, ``evaluation.stats``). A limit above the run's own cannot be replayed and is an
+error; so is an episode whose steps exceed the run's limit as given by ``--run-limit``.
+
+    .venv/bin/python bench/option_budget.py docs/results/val/table3-seed0/episodes.csv.gz \\
+        --run-limit 3100 --step-limits 1550,2325,3100
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import json
+import sys
+from collections import defaultdict
+from typing import Any
+
+from doppler_cli.evaluation.stats import Estimate, bootstrap_rate, paired_difference
+
+Row = tuple[str, str, str, str]  # env, label, mode, condition
+Episode = tuple[str, int]  # verdict, steps
+Keyed = dict[Row, dict[int, dict[str, dict[int, Episode]]]]
+
+
+def fail(message: str) -> None:
+    """One line on stderr, exit 2 (the project's bad-input convention)."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def read_episodes(path: str, run_limit: int) -> Keyed:
+    """``(env, label, mode, condition) -> seed -> task -> start -> (verdict, steps)``; a
+    repeated episode, or one longer than ``run_limit``, is an error."""
+    opener = gzip.open if path.endswith(".gz") else open
+    rows: Keyed = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    try:
+        with opener(path, "rt", newline="") as fh:
+            for n, r in enumerate(csv.DictReader(fh), start=2):
+                key = (r["env"], r["label"], r["mode"], r["condition"])
+                by_start = rows[key][int(r["seed"])][r["task"]]
+                start, steps = int(r["start"]), int(r["steps"])
+                if start in by_start:
+                    fail(f"{path}:{n}: a second episode of seed {r['seed']}, {r['task']}, "
+                         f"start {start} under {key}")
+                if steps > run_limit:
+                    fail(f"{path}:{n}: steps {steps} exceed --run-limit {run_limit}")
+                by_start[start] = (r["verdict"], steps)
+    except (OSError, KeyError, ValueError) as e:
+        fail(f"{path}: not a readable episodes.csv ({e})")
+    if not rows:
+        fail(f"{path}: no episodes")
+    return rows
+
+
+def satisfied_by(episode: Episode, limit: int) -> float:
+    """1.0 when the episode's formula was true at a step within ``limit``."""
+    verdict, steps = episode
+    return 1.0 if verdict == "satisfied" and steps <= limit else 0.0
+
+
+def at_limit(by_seed: dict[int, dict[str, dict[int, Episode]]], limit: int
+             ) -> dict[int, dict[str, list[float]]]:
+    """Per seed and task, in start order, 1.0 / 0.0: satisfied under ``limit``."""
+    return {seed: {task: [satisfied_by(starts[s], limit) for s in sorted(starts)]
+                   for task, starts in tasks.items()}
+            for seed, tasks in by_seed.items()}
+
+
+def _pct(e: Estimate | None) -> dict[str, float] | None:
+    if e is None:
+        return None
+    e = e.scaled(100.0)
+    return {"mean": round(e.mean, 1), "low": round(e.low, 1), "high": round(e.high, 1)}
+
+
+def replay(rows: Keyed, limits: list[int], run_limit: int) -> list[dict[str, Any]]:
+    """Per row and limit: satisfaction and the paired difference to ``run_limit``."""
+    out = []
+    for key in sorted(rows):
+        own = at_limit(rows[key], run_limit)
+        for limit in limits:
+            cut = at_limit(rows[key], limit)
+            out.append({"env": key[0], "label": key[1], "mode": key[2], "condition": key[3],
+                        "limit": limit, "satisfaction": _pct(bootstrap_rate(cut)),
+                        "paired_to_run_limit": (None if limit == run_limit else
+                                                _pct(paired_difference(cut, own)))})
+    return out
+
+
+def _ci(e: dict[str, float] | None, sign: bool = False) -> str:
+    if e is None:
+        return "–"
+    f = "{:+.1f}" if sign else "{:.1f}"
+    return f"{f.format(e['mean'])} [{f.format(e['low'])}, {f.format(e['high'])}]"
+
+
+def markdown(result: list[dict[str, Any]], run_limit: int) -> str:
+    lines = ["| env | label | mode | condition | step limit | satisfaction % [95% CI] | "
+             f"paired to {run_limit} |", "|---|---|---|---|---:|---|---|"]
+    for r in result:
+        lines.append(f"| {r['env']} | `{r['label']}` | {r['mode']} | {r['condition']} | "
+                     f"{r['limit']} | {_ci(r['satisfaction'])} | "
+                     f"{_ci(r['paired_to_run_limit'], True)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("episodes", help="a report's episodes.csv(.gz)")
+    ap.add_argument("--run-limit", type=int, required=True,
+                    help="the step limit the episodes ran under (env steps)")
+    ap.add_argument("--step-limits", required=True,
+                    help="comma-separated step limits to replay, each <= --run-limit")
+    ap.add_argument("--json", action="store_true", help="print JSON instead of markdown")
+    args = ap.parse_args(argv)
+    try:
+        limits = sorted({int(x) for x in args.step_limits.split(",") if x.strip()})
+    except ValueError:
+        fail(f"--step-limits: not a comma-separated list of integers: '{args.step_limits}'")
+    if not limits or limits[0] < 1:
+        fail("--step-limits: give at least one limit, each >= 1")
+    if limits[-1] > args.run_limit:
+        fail(f"--step-limits: {limits[-1]} is above --run-limit {args.run_limit}, which the "
+             "episodes cannot replay")
+    result = replay(read_episodes(args.episodes, args.run_limit), limits, args.run_limit)
+    print(json.dumps(result, indent=2) if args.json else markdown(result, args.run_limit))
+
+
+if __name__ == "__main__":
+    main()

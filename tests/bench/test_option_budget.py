@@ -1,0 +1,57 @@
+"""bench/option_budget.py: an episode replayed under a shorter step limit is satisfied only when
+its formula became true within the limit (the planner reads the limit only to stop)."""
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "option_budget.py"
+spec = importlib.util.spec_from_file_location("option_budget", SCRIPT)
+option_budget = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(option_budget)
+
+FIELDS = ["env", "method", "label", "condition", "seed", "split", "task", "formula", "start",
+          "mode", "verdict", "steps"]
+
+
+def write(path: Path, episodes: list[tuple[str, int, int, str, int]]) -> str:
+    """episodes: (task, seed, start, verdict, steps), all one row label, rollout, nominal."""
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, FIELDS)
+        w.writeheader()
+        for task, seed, start, verdict, steps in episodes:
+            w.writerow({"env": "quadruped-lab", "method": "doppler", "label": "doppler",
+                        "condition": "nominal", "seed": seed, "split": "val", "task": task,
+                        "formula": "F a", "start": start, "mode": "rollout",
+                        "verdict": verdict, "steps": steps})
+    return str(path)
+
+
+def test_a_shorter_limit_keeps_only_the_episodes_satisfied_within_it(tmp_path):
+    # satisfied at 10 and at 40, open at the run's limit 50, violated at 5
+    path = write(tmp_path / "e.csv", [("t1", 0, 0, "satisfied", 10), ("t1", 0, 1, "satisfied", 40),
+                                      ("t2", 0, 0, "open", 50), ("t2", 0, 1, "violated", 5)])
+    rows = option_budget.replay(option_budget.read_episodes(path, 50), [20, 50], 50)
+    by_limit = {r["limit"]: r for r in rows}
+    assert by_limit[50]["satisfaction"]["mean"] == 50.0  # 2 of 4
+    assert by_limit[20]["satisfaction"]["mean"] == 25.0  # only the one at step 10
+    assert by_limit[20]["paired_to_run_limit"]["mean"] == -25.0
+    assert by_limit[50]["paired_to_run_limit"] is None
+
+
+def test_a_limit_above_the_runs_own_cannot_be_replayed(tmp_path, capsys):
+    path = write(tmp_path / "e.csv", [("t1", 0, 0, "satisfied", 10)])
+    with pytest.raises(SystemExit) as e:
+        option_budget.main([path, "--run-limit", "50", "--step-limits", "20,60"])
+    assert e.value.code == 2
+    assert "above --run-limit 50" in capsys.readouterr().err
+
+
+def test_an_episode_longer_than_the_run_limit_is_named_by_its_line(tmp_path, capsys):
+    path = write(tmp_path / "e.csv", [("t1", 0, 0, "satisfied", 10), ("t1", 0, 1, "open", 80)])
+    with pytest.raises(SystemExit) as e:
+        option_budget.main([path, "--run-limit", "50", "--step-limits", "20"])
+    assert e.value.code == 2
+    assert "e.csv:3: steps 80 exceed --run-limit 50" in capsys.readouterr().err
