@@ -564,10 +564,21 @@ stage() {
   echo "   $name: $((SECONDS - t0)) s" >&2
 }
 
+# pl_newer INPUT FILE: true when INPUT is newer than FILE (modification times): its target
+# (bash -nt, which follows links) or, when INPUT is a symbolic link, the link itself (find
+# -newer without -L): a model path re-pointed at an older file is a change all the same, and
+# what was made from the old target is out of date. FILE is an output a stage writes (not a
+# link).
+pl_newer() {
+  [[ $1 -nt $2 ]] && return 0
+  [[ -L $1 && -n $(find -P "$1" -maxdepth 0 -newer "$2" 2>/dev/null) ]]
+}
+
 # done_already FILE [INPUT...]: true (skip the stage) when FILE exists, --force was not given
 # and FILE is up to date, make's rule: no INPUT (a file FILE was made from) is newer than FILE
-# (bash -nt, modification times) or remade by this run (PL_REMADE: a dry run writes nothing,
-# and a coarse clock can give a remade input FILE's own time). An out-of-date FILE is redone,
+# (pl_newer: modification times, a link's own or its target's) or remade by this run
+# (PL_REMADE: a dry run writes nothing, and a coarse clock can give a remade input FILE's own
+# time). An out-of-date FILE is redone,
 # with one stderr line naming the input and PL_REPLACE=--force (the stage replaces FILE through
 # its own atomic write); else PL_REPLACE is the run's --force or nothing. A stage that is not
 # skipped marks FILE remade, for the stages made from it.
@@ -580,7 +591,7 @@ done_already() {
     for input in "$@"; do
       if [[ -n "${PL_REMADE[$input]:-}" ]]; then
         echo "-- redo: ${f#"$out"/}: this run remakes ${input#"$out"/}" >&2
-      elif [[ $input -nt $f ]]; then
+      elif pl_newer "$input" "$f"; then
         echo "-- redo: ${f#"$out"/} is older than ${input#"$out"/}" >&2
       else
         continue
@@ -613,7 +624,7 @@ pl_resume_flags() {
   [[ -z "$force" ]] || return 0
   if [[ -e "$state" ]]; then
     for input in "$@"; do
-      if [[ -n "${PL_REMADE[$input]:-}" || $input -nt $state ]]; then
+      if [[ -n "${PL_REMADE[$input]:-}" ]] || pl_newer "$input" "$state"; then
         echo "-- redo: ${state#"$out"/} (an unfinished run) is older than" \
           "${input#"$out"/}: not resumed" >&2
         return 0

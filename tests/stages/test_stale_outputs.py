@@ -183,3 +183,35 @@ def test_an_interrupted_redo_continues_from_its_own_state(tmp_path):
     (critic,) = commands(log, "train-critic")
     assert "--force" in critic and "--resume" in critic  # replaces critic.pt, from its state
     assert "-- redo: seed-0/critic.pt is older than seed-0/diffusion.pt" in r.err
+
+
+def test_a_model_link_re_pointed_at_an_older_file_redoes_what_was_made_from_it(tmp_path):
+    """A model path that is a symbolic link is newer than a plan stream when its target is or
+    when the link itself is: re-pointing critic.pt at an older checkpoint makes the plans made
+    from the previous one stale, though bash's -nt (which follows links) sees an older file."""
+    out = tmp_path / "out"
+    maze(tmp_path)
+    seed = out / "seed-0"
+    (seed / "critic.pt").rename(seed / "critic-a.pt")
+    (seed / "critic.pt").symlink_to("critic-a.pt")
+    age_everything(out)
+    os.utime(seed / "critic.pt", (T0, T0), follow_symlinks=False)  # the link itself
+    r, log = maze(tmp_path)
+    assert stage_commands(log) == []  # an untouched link: nothing to redo
+    assert "-- skip: seed-0/plans-doppler.jsonl exists" in r.err
+    older = seed / "critic-b.pt"  # older than the plans, newer than the option model
+    older.write_text("an earlier checkpoint")
+    os.utime(older, (T0 - 100, T0 - 100))
+    os.utime(seed / "diffusion.pt", (T0 - 200, T0 - 200))
+    (seed / "critic.pt").unlink()
+    (seed / "critic.pt").symlink_to("critic-b.pt")
+    os.utime(seed / "critic.pt", (T0 + 100, T0 + 100), follow_symlinks=False)  # re-pointed
+    assert (seed / "critic.pt").stat().st_mtime < (seed / "plans-doppler.jsonl").stat().st_mtime
+    r, log = maze(tmp_path)
+    (plan,) = commands(log, "plan")
+    assert value(plan, "-o") == str(seed / "plans-doppler.jsonl") and "--force" in plan
+    assert sorted(value(c, "-o") for c in commands(log, "rollout")) == [
+        str(seed / "rollout-doppler-perturb.zarr"), str(seed / "rollout-doppler.zarr")]
+    assert commands(log, "train-critic") == []  # the critic's own inputs did not change
+    assert "-- redo: seed-0/plans-doppler.jsonl is older than seed-0/critic.pt" in r.err
+    assert "-- skip: seed-0/plans-diffuser.jsonl exists" in r.err
