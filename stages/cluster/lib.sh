@@ -1,11 +1,15 @@
 # shellcheck shell=bash
-# stages/cluster/lib.sh: what the job scripts of stages/cluster/ share (sourced, not run).
+# stages/cluster/lib.sh: what the job scripts of stages/cluster/ and submit.sh share (sourced,
+# not run).
 #
 # A job script finds its run through $CLUSTER_CONFIG (DIR/cluster.env, written by submit.sh and
 # exported to every job): the domain, env, preset, seeds, methods, shard counts and budgets. It
 # sources the domain's wrapper (stages/DOMAIN.sh declares its preset tables and task files
 # when sourced) and stages/lib/pipeline.sh, so a cluster run plans and rolls out exactly what
-# the local pipeline would, into the same layout under DIR.
+# the local pipeline would, into the same layout under DIR. A job skips a step whose output is
+# up to date by the local pipeline's rule (done_already: make's, an output older than a file it
+# was made from is redone, with the same one stderr line saying why) and resumes an unfinished
+# one only from a state newer than its inputs (pl_resume_flags).
 set -euo pipefail
 
 cl_die() { echo "${0##*/}: error: $*" >&2; exit 1; }
@@ -18,7 +22,7 @@ cl_load() {
   source "$CLUSTER_CONFIG"
   # shellcheck source=/dev/null
   source "$DOPPLER_ROOT/stages/$DOMAIN.sh"
-  preset=$PRESET cur_env=$ENV out=$OUT force=""
+  preset=$PRESET cur_env=$ENV out=$OUT force="" stages_run=0
   DOPPLER=${DOPPLER:-doppler}
   command -v "$DOPPLER" >/dev/null 2>&1 || cl_die "no doppler command ('$DOPPLER')"
   data="$OUT/data" closure="$OUT/closure.json"
@@ -71,6 +75,28 @@ cl_step() {
   "$@" > "$OUT/logs/$slug.out"
   printf '%s\t%s\n' "$name" "$((SECONDS - t0))" >> "$OUT/timings.tsv"
   printf '%s %s\n' "$start" "$EPOCHREALTIME" > "$OUT/logs/$slug.span"
+}
+
+# What each output of a run is made from (the inputs done_already compares it with), shared by
+# the jobs and submit.sh --dry-run; each sets CL_INPUTS (the first two from pl_query_registry's
+# tables).
+# cl_model_inputs ROLE RUN: the models ROLE's training reads (ROLE_NEEDS), in RUN.
+cl_model_inputs() {
+  local need
+  CL_INPUTS=()
+  for need in ${ROLE_NEEDS[$1]}; do CL_INPUTS+=("$2/${ROLE_FILE[$need]}"); done
+}
+# cl_plan_inputs METHOD RUN: the models METHOD's plan stream is made with (METHOD_TRAINS).
+cl_plan_inputs() {
+  local role
+  CL_INPUTS=()
+  for role in ${METHOD_TRAINS[$(pl_method "$1")]}; do CL_INPUTS+=("$2/${ROLE_FILE[$role]}"); done
+}
+# cl_merge_inputs RUN NAME N: the N rollout parts RUN/NAME.parts/ merges into RUN/NAME.zarr.
+cl_merge_inputs() {
+  local i
+  CL_INPUTS=()
+  for (( i = 0; i < $3; i++ )); do CL_INPUTS+=("$1/$2.parts/$(cl_part "$i" "$3")"); done
 }
 
 # cl_rollout_name METHOD COND: rollout-M, rollout-M-perturb, rollout-M-noise.

@@ -6,7 +6,9 @@
 #SBATCH --time=01:00:00
 # After every rollout array: merges each DIR/seed-S/rollout-*.parts/ into
 # DIR/seed-S/rollout-*.zarr (`doppler merge`: stream order, the unsharded run's bytes) and writes
-# the report over all of them to DIR/report/ (report.md, summary.json, figures).
+# the report over all of them to DIR/report/ (report.md, summary.json, figures). A merged
+# rollout is skipped when it is there and not older than a part of this run's ROLLOUT_SHARDS
+# (the local pipeline's rule, done_already); an out-of-date one is merged again with --force.
 source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
 cl_load
 results=()
@@ -16,8 +18,9 @@ for seed in "${seeds_a[@]}"; do
     for cond in $(cl_conditions); do
       name=$(cl_rollout_name "$method" "$cond")
       merged="$OUT/seed-$seed/$name.zarr"
-      [[ -e "$merged" ]] || cl_step "merge $name seed $seed" "$DOPPLER" merge \
-        "$OUT/seed-$seed/$name.parts" -o "$merged"
+      cl_merge_inputs "$OUT/seed-$seed" "$name" "$ROLLOUT_SHARDS"
+      done_already "$merged" "${CL_INPUTS[@]}" || cl_step "merge $name seed $seed" "$DOPPLER" \
+        merge "$OUT/seed-$seed/$name.parts" -o "$merged" $PL_REPLACE
       results+=("$merged")
     done
   done

@@ -37,7 +37,8 @@
 #   --local              run the job scripts here, array indices one after another (or
 #                        --local-jobs at a time), torchrun --standalone when --gpus > 1
 #   --local-jobs N       array tasks run at the same time in --local mode (default 1)
-#   --dry-run            print the sbatch commands instead of submitting them
+#   --dry-run            print the sbatch commands instead of submitting them, and on stderr
+#                        what the jobs will skip or redo (as stages/DOMAIN.sh --dry-run)
 #   -- ARGS              passed to every sbatch (partition, account, qos, ...)
 #
 # Writes DIR/cluster.env (the run's settings, read by every job), DIR/slurm/ (job logs),
@@ -55,7 +56,7 @@ collect_shards=8 rollout_shards=32 rollout_batch=64 nodes=1 gpus=1 device=auto c
 local_mode="" local_jobs=1 dry=0 sbatch_args=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
-    -h|--help) sed -n '2,45p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,46p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     --local) local_mode=1; shift; continue ;;
     --dry-run) dry=1; shift; continue ;;
     --no-perturb) c_perturb=0; shift; continue ;;
@@ -92,6 +93,8 @@ fi
 # The domain's declarations and the pipeline's flag checks and method resolution.
 # shellcheck source=/dev/null
 source "$root/stages/$domain.sh"
+# shellcheck source=/dev/null
+source "$here/lib.sh"
 wrapper_args=(--preset "$c_preset" --seeds "$c_seeds" --video "$c_video")
 [[ -n "$c_env" ]] && wrapper_args+=(--env "$c_env")
 for pair in "tasks:$c_tasks" "starts:$c_starts" "methods:$c_methods" "collect-steps:$c_collect" \
@@ -202,6 +205,33 @@ if [[ -n "$local_mode" ]]; then
   env -u SLURM_JOB_ID bash "$here/report.sbatch"
   echo "== local run done in $((SECONDS - t0)) s: $out/report/report.md" >&2
   exit 0
+fi
+
+# --dry-run: what the jobs will find, with the local pipeline's stderr lines (done_already, and
+# what this run remakes, as its own dry run): every model, plan stream, rollout part and merged
+# rollout that is there is skipped, or redone when older than a file it was made from.
+if (( dry )); then
+  stages_run=0
+  for seed in "${seeds_a[@]}"; do
+    run="$out/seed-$seed"
+    for role in $NEEDED; do
+      cl_model_inputs "$role" "$run"
+      done_already "$run/${ROLE_FILE[$role]}" "${CL_INPUTS[@]}" || true
+    done
+    for method in "${methods_a[@]}"; do
+      cl_plan_inputs "$method" "$run"
+      done_already "$run/plans-$method.jsonl" "${CL_INPUTS[@]}" || true
+      for cond in $conditions; do
+        name=$(cl_rollout_name "$method" "$cond")
+        for (( i = 0; i < rollout_shards; i++ )); do
+          done_already "$run/$name.parts/$(cl_part "$i" "$rollout_shards")" \
+            "$run/plans-$method.jsonl" || true
+        done
+        cl_merge_inputs "$run" "$name" "$rollout_shards"
+        done_already "$run/$name.zarr" "${CL_INPUTS[@]}" || true
+      done
+    done
+  done
 fi
 
 # SLURM: submit with dependencies (afterok: a job starts when the ones it needs succeeded).

@@ -14,8 +14,11 @@
 # into DIR/seed-S/, each role into its file there (diffusion.pt, critic.pt, ...).
 # Each training runs under torchrun: NPROC processes per node (DDP; one per GPU) on
 # SLURM_NNODES nodes (submit.sh --nodes/--gpus), rendezvous on the first node; rank 0 writes.
-# Every training passes --resume, so a requeued or pre-empted task (SIGTERM saves the training
-# state) continues where it stopped; a model already there is skipped.
+# A model is skipped when it is there and not older than the models its training reads (the
+# critic's option model), as the local pipeline skips it; a training passes --resume when its
+# state (MODEL.train.pt) is newer than those, so a requeued or pre-empted task (SIGTERM saves
+# the training state) continues where it stopped, and --force for an out-of-date model
+# (pl_resume_flags: the local pipeline's flags).
 source "${DOPPLER_ROOT:?set by submit.sh}/stages/cluster/lib.sh"
 cl_load
 # A TERM to the batch shell (--signal=B:TERM before the time limit, pre-emption) goes on to the
@@ -34,12 +37,11 @@ read -ra seeds_a <<< "$SEEDS"
 seed=$(cl_nth "$(cl_array_index)" "${seeds_a[@]}")
 run="$OUT/seed-$seed"
 mkdir -p "$run"
-common=(--preset "$PRESET" --seed "$seed" --device "$DEVICE" --resume)
+common=(--preset "$PRESET" --seed "$seed" --device "$DEVICE")
 [[ -n "${THREADS:-}" ]] && common+=(--threads "$THREADS")
-train() {  # NAME OUTPUT CMD...: one model, skipped when its checkpoint is there
+train() {  # NAME OUTPUT CMD...: one model (CMD then PL_RUN_FLAGS)
   local name=$1 output=$2; shift 2
-  [[ -e "$output" ]] && { echo "-- skip: $output exists" >&2; return 0; }
-  cl_step "$name seed $seed" "$@" &
+  cl_step "$name seed $seed" "$@" "${PL_RUN_FLAGS[@]}" &
   wait $!
   pl_write_record "$output"  # MODEL.cmd, as the local pipeline records it
 }
@@ -51,9 +53,13 @@ for role in $NEEDED; do
   pl_role_flags "$role" "${DIFFUSION_STEPS:-}" "${CRITIC_STEPS:-}"
   pl_train_command "$role" "$run"
   pl_record "$OUT" "$seed"
-  PL_RETRAIN_HINT="$PL_CLUSTER_RETRAIN_HINT" pl_check_model "$run/${ROLE_FILE[$role]}"
+  model="$run/${ROLE_FILE[$role]}"
+  PL_RETRAIN_HINT="$PL_CLUSTER_RETRAIN_HINT" pl_check_model "$model"
+  cl_model_inputs "$role" "$run"
+  done_already "$model" "${CL_INPUTS[@]}" && continue
+  pl_resume_flags "${model%.pt}.train.pt" "${CL_INPUTS[@]}"
   launch=(cl_launch)
   [[ ${ROLE_DDP[$role]} == yes ]] || launch=()
-  train "train-$role" "$run/${ROLE_FILE[$role]}" "${launch[@]}" "$DOPPLER" "${PL_CMD[@]}" \
+  train "train-$role" "$model" "${launch[@]}" "$DOPPLER" "${PL_CMD[@]}" \
     "${common[@]}" "${PL_FLAGS[@]}"
 done
