@@ -45,12 +45,12 @@ declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # The critic at the small preset reads the option's region labels beside its rows
 # (--option-labels, as Maze2d's; Algorithm 1 unchanged, the report labels its rows
 # critic_inputs=labels), chosen on validation episodes in both rooms (BENCHMARKS.md, Table III,
-# "Validation"; "Which run chose each setting"). The office's trains 12,000 steps, twice the
-# preset's, chosen on test-split rollouts (docs/experiments/quadruped.md, "Office: the critic
-# trained 12,000 steps"), to be re-chosen on validation; the lab keeps 6,000 (12,000 not
-# measured there). --critic-flags "" (lab) or "--steps 12000" (office) trains the rows-only one.
+# "Validation"; "Which run chose each setting"). Both rooms train the preset's 6,000 steps: the
+# office's 12,000, first chosen on test-split rollouts, rolled out level with 6,000 on the
+# validation formulas (docs/experiments/validation.md, "The office critic's length").
+# --critic-flags "" trains the rows-only one.
 declare -gA CRITIC_FLAGS=([quadruped-lab/small]="--option-labels"
-                          [quadruped-office/small]="--steps 12000 --option-labels")
+                          [quadruped-office/small]="--option-labels")
 # small / paper plan with the rooms' own option budget (QuadrupedEnv.option_budget, 100).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")

@@ -145,8 +145,7 @@ OWN_TABLES = [
      "train-critic", "40"),
     ("maze2d.sh", ["--preset", "small", "--env", "maze2d-large"], "train-critic", "12000"),
     ("maze2d.sh", ["--preset", "tiny", "--env", "maze2d-medium"], "train-critic", None),
-    ("quadruped.sh", ["--preset", "small", "--env", "quadruped-office"], "train-critic",
-     "12000"),
+    ("quadruped.sh", ["--preset", "small", "--env", "quadruped-office"], "train-critic", None),
     ("quadruped.sh", ["--preset", "small", "--env", "quadruped-lab"], "train-critic", None),
 ]
 
@@ -254,7 +253,7 @@ def test_option_model_flags_and_critic_flags_are_independent(tmp_path):
 
 
 @pytest.mark.parametrize(("room", "steps"), [("quadruped-lab", None),
-                                             ("quadruped-office", "12000")])
+                                             ("quadruped-office", None)])
 def test_the_quadruped_critic_reads_option_labels_at_the_small_preset(tmp_path, room, steps):
     log = run_to_critic(tmp_path, ROOT / "stages" / "quadruped.sh", "--preset", "small",
                         "--env", room, "--out", tmp_path / "out")
