@@ -3,8 +3,8 @@
 
 The options of a trainer's settings are generated from its config dataclass
 (:func:`settings_options`, declared once in ``learn.settings`` style); the run-control
-options (``--resume``, ``--device``, ``--threads``, ``--force``, ``--seed``) are the same for
-every trainer.
+options (``--resume``, ``--snapshot-every``, ``--device``, ``--threads``, ``--force``,
+``--seed``) are the same for every trainer that has them.
 """
 
 from __future__ import annotations
@@ -71,6 +71,28 @@ def resume_option(f: Callable[..., Any]) -> Callable[..., Any]:
              "none); --steps may be raised to train longer. Never replaces a finished output: "
              "with an existing output it is refused unless --force, which continues from the "
              "state when there is one (else trains a new model) and replaces the output.")(f)
+
+
+def snapshot_option(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``--snapshot-every N``: also write the model every N steps (checked by
+    :func:`check_snapshot_every`; ``learn.loop``)."""
+    return click.option(
+        "--snapshot-every", type=int, default=None, metavar="N",
+        help="Also write the model as it was after steps N, 2N, ... beside OUTPUT as "
+             "<stem>.step-<step>.pt (e.g. RUN/diffusion.step-10000.pt), each a checkpoint "
+             "loadable like OUTPUT, for curves against training steps from one run. Under "
+             "--lr-schedule constant a snapshot has the weights of a run with --steps at its "
+             "step; under cosine it is this run's model at that step of a schedule decaying "
+             "over --steps, not a shorter run's. It observes the run, not what it trains: "
+             "the final checkpoint is the same without it, --resume does not compare it, and "
+             "a resumed run writes the snapshots of the steps it takes. A new run refuses "
+             "existing snapshots of OUTPUT unless --force.")(f)
+
+
+def check_snapshot_every(every: int | None) -> None:
+    """InputError for ``--snapshot-every`` below 1 (None: no snapshots)."""
+    if every is not None and every < 1:
+        raise InputError(f"--snapshot-every must be >= 1, got {every}")
 
 
 def device_options(*, threads: str) -> Decorator:

@@ -10,11 +10,13 @@ import click
 
 from doppler_cli.commands._options import state
 from doppler_cli.commands._training import (
+    check_snapshot_every,
     check_threads,
     device_options,
     preset_option,
     resume_option,
     settings_options,
+    snapshot_option,
 )
 from doppler_cli.learn.critic_config import PRESETS, CriticTrainConfig
 
@@ -34,6 +36,7 @@ from doppler_cli.learn.critic_config import PRESETS, CriticTrainConfig
                "targets), paper (reference scale, fresh targets, GPU).")
 @settings_options(CriticTrainConfig, PRESETS)
 @resume_option
+@snapshot_option
 @click.option("--preview", is_flag=True,
               help="Also write <stem>.preview.png: max Q over the scene for a formula and its "
                    "progressions.")
@@ -43,8 +46,8 @@ from doppler_cli.learn.critic_config import PRESETS, CriticTrainConfig
                         "CPU). The critic's ops are small: 1 is often the fastest.")
 def train_critic_command(
     dataset: str, diffusion_path: str, closure_path: str, output: str, preset: str,
-    resume: bool, preview: bool, preview_formula: str | None, device: str,
-    threads: int | None, force: bool, seed: int | None, **settings: Any,
+    resume: bool, snapshot_every: int | None, preview: bool, preview_formula: str | None,
+    device: str, threads: int | None, force: bool, seed: int | None, **settings: Any,
 ) -> None:
     """Train the option critic Q(s, φ, o) of DOPPLER (Algorithm 1) offline on DATASET.
 
@@ -54,7 +57,8 @@ def train_critic_command(
     of M options proposed at s_k by the DIFFUSION model under the target Q1, with clipped
     noise, clipped double-Q. Writes OUTPUT atomically and prints one JSON summary line; beside
     it <stem>.train.pt (for --resume; SIGTERM/SIGINT save it and exit 128+signal),
-    <stem>.metrics.jsonl and with --preview <stem>.preview.png. Under `torchrun
+    <stem>.metrics.jsonl, with --preview <stem>.preview.png and with --snapshot-every
+    <stem>.step-<step>.pt. Under `torchrun
     --nproc_per_node N` the processes train one critic with DDP; rank 0 writes.
     """
     from doppler_cli.artifacts import check_not_input
@@ -67,6 +71,7 @@ def train_critic_command(
 
     config = resolve_config(preset, parse_overrides(CriticTrainConfig, settings))
     check_threads(threads)
+    check_snapshot_every(snapshot_every)
     check_not_input(output, [dataset, diffusion_path, closure_path])
     closure, closure_hash = load_closure(closure_path)
     data = load_labelled_data(dataset)
@@ -80,6 +85,7 @@ def train_critic_command(
         seed=state().resolve_seed(seed), device=device, resume=resume, force=force,
         preview=preview, preview_formula=preview_formula,
         argv=["doppler", *sys.argv[1:]], closure_path=closure_path, threads=threads,
+        snapshot_every=snapshot_every,
     )
     if summary is not None:
         print_summary(summary)

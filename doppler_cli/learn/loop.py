@@ -14,9 +14,18 @@ supplies what differs -- its models (``build``), how it resumes (``load``), one 
 4. ``prepare`` (tables, held-out sets), start the clock, ``start`` (what counts as training
    time), the provenance, the DDP wrapper, the metrics file and the progress bar;
 5. the steps: ``step``, the loss agreed over the processes, the finite-loss check, the
-   progress bar, a metrics record every ``log_every`` steps, the state saves and the stop
-   signals (:class:`~doppler_cli.learn.run.StateSaves`);
+   progress bar, a metrics record every ``log_every`` steps, a snapshot every
+   ``snapshot_every`` steps (``snapshot``, rank 0), the state saves and the stop signals
+   (:class:`~doppler_cli.learn.run.StateSaves`);
 6. ``finish`` on rank 0 (checkpoint and summary), then a barrier.
+
+A snapshot is the checkpoint ``finish`` would write had the run stopped at that step
+(``RUN/x.step-<step>.pt``, :meth:`RunPaths.snapshot`): it reads the models and draws
+nothing, so the run's arithmetic and its final checkpoint are the same with or without
+them. It is written before the state save of its step, so a run stopped there has it, and
+a resumed run writes only the snapshots of the steps it takes. How a run is observed, not
+what it trains: ``snapshot_every`` is a run option, outside the settings ``--resume``
+compares.
 
 A write that fails (a full disk) is one error naming the file and the reason (exit 1); the
 metrics file of a run left with nothing to resume from is removed with it.
@@ -39,7 +48,7 @@ import torch
 
 from doppler_cli.artifacts import make_provenance
 from doppler_cli.console import progress
-from doppler_cli.errors import WorkError
+from doppler_cli.errors import InputError, WorkError
 from doppler_cli.models.checkpoint import save_torch_atomic
 from doppler_cli.runtime import StopSignals, resolve_device, set_threads
 
@@ -73,6 +82,7 @@ class RunOptions:
     argv: list[str] | None = None
     show_progress: bool = True
     input_paths: Sequence[str] = ()
+    snapshot_every: int | None = None  # also write the model every N steps (None: never)
 
 
 @dataclass(frozen=True)
@@ -174,6 +184,11 @@ class Trainer(ABC):
     def finish(self, done: Done) -> dict[str, Any]:
         """Write the checkpoint (and a preview); returns the summary (rank 0)."""
 
+    def snapshot(self, done: Done, path: Path) -> None:
+        """Write to ``path`` (atomically, replacing it) the checkpoint ``finish`` would write
+        as of ``done``, without preview or summary (rank 0; only trainers that have it)."""
+        raise NotImplementedError(f"{self.name} writes no snapshots")
+
 
 @contextlib.contextmanager
 def _one_process(device: str) -> Iterator[Dist]:
@@ -202,7 +217,15 @@ def writing(path: Path, what: str) -> Iterator[None]:
 def run(trainer: Trainer, opts: RunOptions) -> dict[str, Any] | None:
     """Train with ``trainer`` (module docstring); the summary on rank 0, None elsewhere."""
     paths = RunPaths.of(opts.output)
+    every = opts.snapshot_every
+    if every is not None:
+        if every < 1:
+            raise InputError(f"--snapshot-every must be >= 1, got {every}")
+        if type(trainer).snapshot is Trainer.snapshot:
+            raise ValueError(f"{trainer.name} writes no snapshots")
     trainer.check_output(paths, opts)
+    if every is not None and not (opts.resume or opts.force):
+        paths.refuse_snapshots()
     cfg, seed = trainer.config, opts.seed
     try:
         return _run(trainer, opts, paths, cfg, seed)
@@ -243,6 +266,11 @@ def _run(trainer: Trainer, opts: RunOptions, paths: RunPaths, cfg: Any, seed: in
             bar = progress(*(TextColumn(col) for _, col in trainer.columns))
         first_step = step
 
+        def done_at(at: int) -> Done:
+            return Done(step=at, first_step=first_step, elapsed=time.perf_counter() - t_start,
+                        provenance=provenance, paths=paths, seed=seed,
+                        replace=opts.force or opts.resume, dist=dd)
+
         def save_state() -> None:
             if dd.is_main:
                 payload = state_payload(
@@ -282,6 +310,9 @@ def _run(trainer: Trainer, opts: RunOptions, paths: RunPaths, cfg: Any, seed: in
                                                 or step == cfg.steps):
                         metrics.write(trainer.record(tick))
                         recent = []
+                    if dd.is_main and opts.snapshot_every and step % opts.snapshot_every == 0:
+                        with writing(paths.snapshot(step), "snapshot"):
+                            trainer.snapshot(done_at(step), paths.snapshot(step))
                     saves.after_step(step, stopping=stopping, signum=stop.signum)
                 saves.finish(step)
         finally:
@@ -290,9 +321,7 @@ def _run(trainer: Trainer, opts: RunOptions, paths: RunPaths, cfg: Any, seed: in
 
         summary: dict[str, Any] | None = None
         if dd.is_main:
-            done = Done(step=step, first_step=first_step,
-                        elapsed=time.perf_counter() - t_start, provenance=provenance,
-                        paths=paths, seed=seed, replace=opts.force or opts.resume, dist=dd)
+            done = done_at(step)
             with writing(paths.output, "checkpoint"):
                 summary = trainer.finish(done)
         barrier(dd)

@@ -2,7 +2,8 @@
 
 What a training run does besides its steps, the same way in every trainer:
 
-- :class:`RunPaths`: the files beside the output checkpoint (state, metrics, preview);
+- :class:`RunPaths`: the files beside the output checkpoint (state, metrics, preview,
+  snapshots);
 - :func:`distributed` (:class:`Dist`, on :func:`doppler_cli.runtime.resolve_device`),
   :func:`local_batch`, :func:`ddp_wrap`, :func:`agree`, :func:`barrier`: where the run
   computes, and the torchrun process group under DDP;
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import glob
 import json
 import math
 import os
@@ -88,6 +90,25 @@ class RunPaths:
                     raise InputError("exists" + hint, path=str(p))
         if preview and self.preview.exists() and not resume:
             raise InputError("exists (use --force to overwrite)", path=str(self.preview))
+
+    @property
+    def stem(self) -> str:
+        """The output's name without ``.pt`` (what the files beside it are named after)."""
+        return self.output.name[:-3] if self.output.name.endswith(".pt") else self.output.name
+
+    def snapshot(self, step: int) -> Path:
+        """``RUN/x.pt`` -> ``RUN/x.step-<step>.pt``: the model as it was after ``step`` steps."""
+        return self.output.with_name(f"{self.stem}.step-{step}.pt")
+
+    def refuse_snapshots(self) -> None:
+        """Refuse (InputError) an existing snapshot of this output for a new run: another
+        run's snapshots beside this one's would read as one curve (a resumed or forced run
+        replaces those of the steps it takes)."""
+        head = self.stem + ".step-"
+        for p in sorted(self.output.parent.glob(glob.escape(head) + "*.pt")):
+            if p.name[len(head):-3].isdigit():
+                raise InputError("exists: a snapshot of another run (use --force to "
+                                 "overwrite)", path=str(p))
 
 
 # -- processes ----------------------------------------------------------------------------------

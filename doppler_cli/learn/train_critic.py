@@ -41,7 +41,9 @@ Both take a *proposer* ``propose(start_obs (B, obs_dim) data units, m, generator
 
 Files beside the output checkpoint ``RUN/critic.pt``: ``critic.train.pt`` (resume state),
 ``critic.metrics.jsonl`` (provenance header, then one record per ``log_every`` steps),
-``critic.preview.png`` with ``preview``.
+``critic.preview.png`` with ``preview``, ``critic.step-<N>.pt`` with ``snapshot_every``
+(the checkpoint as of step N, ``learn.loop``; its ``final_td_loss`` is the latest metrics
+record's, as in a run of N steps when ``log_every`` divides N).
 
 Determinism: step s draws everything from a generator seeded by (seed, rank, s); bank chunk
 fill j from (seed, rank, j); so a resumed run (the bank is re-sampled from its seeds) repeats
@@ -412,12 +414,16 @@ class CriticTrainer(Trainer):
     def state_last(self) -> tuple[str, Any]:
         return ("last", dict(self.last))
 
-    def finish(self, done: Done) -> dict[str, Any]:
-        config, data, dd, paths, weight = self.config, self.data, done.dist, done.paths, \
-            self.weight
-        critic, last = self.critic, self.last
-        final = heldout_agreement(critic, self.graphs, self.held) \
+    def final_agreement(self) -> dict[str, Any]:
+        """The held-out agreement of the critic as it is now (empty without held-out pairs)."""
+        return heldout_agreement(self.critic, self.graphs, self.held) \
             if self.held is not None else {}
+
+    def payload(self, done: Done, final: Mapping[str, Any]) -> dict[str, Any]:
+        """The checkpoint as of ``done`` with held-out agreement ``final``: the output's, or a
+        snapshot's."""
+        config, data, dd, weight = self.config, self.data, done.dist, self.weight
+        last = self.last
         training = {
             "steps": done.step, "final_td_loss": last.get("td_loss"), "seed": done.seed,
             "batch_size": config.batch_size, "targets": config.targets,
@@ -436,8 +442,19 @@ class CriticTrainer(Trainer):
             "inputs": self.inputs, "closure_formulas": len(self.closure),
             **{key: v for key, v in final.items() if v is not None},
         }
-        payload = critic_payload(critic, env_id=data.base.env_id, env_spec=data.base.env_spec,
-                                 training=training, provenance=done.provenance)
+        return critic_payload(self.critic, env_id=data.base.env_id,
+                              env_spec=data.base.env_spec, training=training,
+                              provenance=done.provenance)
+
+    def snapshot(self, done: Done, path: Path) -> None:
+        save_critic(path, self.payload(done, self.final_agreement()), force=True)
+
+    def finish(self, done: Done) -> dict[str, Any]:
+        config, data, dd, paths, weight = self.config, self.data, done.dist, done.paths, \
+            self.weight
+        critic, last = self.critic, self.last
+        final = self.final_agreement()
+        payload = self.payload(done, final)
         save_critic(paths.output, payload, force=done.replace)
         summary = {
             "output": str(paths.output), "content_hash": payload["content_hash"],
@@ -485,6 +502,7 @@ def train(
     show_progress: bool = True,
     closure_path: str = "<closure>",
     threads: int | None = None,
+    snapshot_every: int | None = None,
 ) -> dict[str, Any] | None:
     """Train the twin critic and write its checkpoint; the summary dict on rank 0.
 
@@ -496,7 +514,8 @@ def train(
     TrainingInterrupted on SIGTERM/SIGINT after saving the state. ``threads`` sets torch's
     CPU threads (per process): the critic's ops are small (graphs of a few hundred nodes,
     256-wide MLPs), so one thread per process is often faster than two, and much faster
-    when the cores are shared with other jobs.
+    when the cores are shared with other jobs. ``snapshot_every`` N also writes the
+    checkpoint as of steps N, 2N, ... beside the output (``<stem>.step-<N>.pt``).
     """
     if diffusion is not None:
         horizon = diffusion.config.horizon
@@ -510,4 +529,5 @@ def train(
                             closure_path=closure_path)
     return run(trainer, RunOptions(output=output, seed=seed, device=device, resume=resume,
                                    force=force, threads=threads, argv=argv,
-                                   show_progress=show_progress, input_paths=input_paths))
+                                   show_progress=show_progress, input_paths=input_paths,
+                                   snapshot_every=snapshot_every))

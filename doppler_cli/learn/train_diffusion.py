@@ -10,6 +10,8 @@ checkpoint (``models.checkpoint``, EMA weights) atomically to ``output``. Beside
 - ``<stem>.metrics.jsonl``: a provenance header, then one record per ``log_every`` steps
   (step, loss, mean loss since the last record, EMA decay, windows/s, elapsed seconds).
 - ``<stem>.preview.png`` with ``preview``: dataset windows next to sampled options.
+- ``<stem>.step-<N>.pt`` with ``snapshot_every``: the checkpoint as of step N, every
+  ``snapshot_every`` steps (``learn.loop``).
 
 Determinism: the batch of step s (window choice, diffusion steps, noise) is drawn from a
 generator seeded by (seed, rank, s), not from a running stream, so a run resumed at any step
@@ -197,8 +199,9 @@ class DiffusionTrainer(Trainer):
     def state_last(self) -> tuple[str, Any]:
         return ("last_loss", self.last_loss)
 
-    def finish(self, done: Done) -> dict[str, Any]:
-        data, config, dd, paths = self.data, self.config, done.dist, done.paths
+    def payload(self, done: Done) -> dict[str, Any]:
+        """The checkpoint (EMA weights) as of ``done``: the output's, or a snapshot's."""
+        data, config, dd = self.data, self.config, done.dist
         training = {
             "steps": done.step, "final_loss": self.last_loss, "batch_size": config.batch_size,
             "lr": config.lr, "seed": done.seed, "world_size": dd.world,
@@ -206,9 +209,16 @@ class DiffusionTrainer(Trainer):
             "dataset": {"content_hash": data.content_hash},
         }
         ema_model: OptionDiffusion = self.ema.shadow  # type: ignore[assignment]
-        payload = diffusion_payload(self.model, env_id=data.env_id, env_spec=data.env_spec,
-                                    training=training, provenance=done.provenance,
-                                    state_dict=ema_model.net.state_dict())
+        return diffusion_payload(self.model, env_id=data.env_id, env_spec=data.env_spec,
+                                 training=training, provenance=done.provenance,
+                                 state_dict=ema_model.net.state_dict())
+
+    def snapshot(self, done: Done, path: Path) -> None:
+        save_diffusion(path, self.payload(done), force=True)
+
+    def finish(self, done: Done) -> dict[str, Any]:
+        data, config, dd, paths = self.data, self.config, done.dist, done.paths
+        payload = self.payload(done)
         save_diffusion(paths.output, payload, force=done.replace)
         summary = {
             "output": str(paths.output), "content_hash": payload["content_hash"],
@@ -222,6 +232,7 @@ class DiffusionTrainer(Trainer):
         if self.preview:
             from .previews import write_diffusion_preview
 
+            ema_model: OptionDiffusion = self.ema.shadow  # type: ignore[assignment]
             write_diffusion_preview(paths.preview, ema_model, data, self.preview, done.seed,
                                     done.replace, config.cross_episodes)
             summary["preview"] = str(paths.preview)
@@ -241,15 +252,17 @@ def train(
     argv: list[str] | None = None,
     show_progress: bool = True,
     threads: int | None = None,
+    snapshot_every: int | None = None,
 ) -> dict[str, Any] | None:
     """Train and write the checkpoint; returns the summary dict on rank 0 (None elsewhere).
 
     Raises InputError for unusable data or a foreign training state, WorkError when the loss
     goes non-finite (the last good training state is kept) or a write fails,
     TrainingInterrupted on SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU
-    threads (per process).
+    threads (per process). ``snapshot_every`` N also writes the checkpoint as of steps N,
+    2N, ... beside the output (``<stem>.step-<N>.pt``).
     """
     return run(DiffusionTrainer(data, config, preview),
                RunOptions(output=output, seed=seed, device=device, resume=resume, force=force,
                           threads=threads, argv=argv, show_progress=show_progress,
-                          input_paths=data.paths))
+                          input_paths=data.paths, snapshot_every=snapshot_every))
