@@ -13,6 +13,12 @@ seeds as the point estimate does:
 and the 95% interval is the 2.5 and 97.5 percentiles of ``rate_b`` over the bootstrap draws.
 A paired difference (two methods on the same episodes) draws the same tasks for both.
 
+With a single task (every seed holds one formula, as the quadruped's paper task) a task draw
+has nothing to resample, and the bootstrap would call 30 successes of 30 an exact 100 %. There
+the starts are the sample: a rate of 0/1 values gets the Wilson score interval of its pooled
+episodes (which stays wide at 0 % and 100 %), any other value (a score, a paired difference)
+a percentile bootstrap of the starts within each seed.
+
 Everything here is deterministic: the bootstrap's generator is seeded (``seed``), so a report
 is the same bytes each time it is made.
 """
@@ -25,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["DEFAULT_BOOTSTRAP", "Estimate", "bootstrap_rate", "paired_difference",
-           "sample_std", "versus_paper"]
+           "sample_std", "versus_paper", "wilson_interval"]
 
 DEFAULT_BOOTSTRAP = 2000
 _LEVEL = 0.95
@@ -91,16 +97,53 @@ def _boot_means(per_seed: list[list[np.ndarray]], draws: list[np.ndarray]) -> np
     return reps / max(1, len(per_seed))
 
 
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
+    """The 95% Wilson score interval of a binomial proportion ``successes / n`` (n >= 1)."""
+    z = 1.959963984540054  # the standard normal's 97.5th percentile
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    low = 0.0 if successes == 0 else max(0.0, float(centre - half))
+    high = 1.0 if successes == n else min(1.0, float(centre + half))
+    return low, high
+
+
+def _single_task_interval(per_seed: list[list[np.ndarray]], n_boot: int,
+                          rng: np.random.Generator, proportion: bool) -> tuple[float, float]:
+    """The interval when every seed holds one task: Wilson for a rate of 0/1 values
+    (``proportion``), else the starts resampled within each seed."""
+    values = [tasks[0] for tasks in per_seed]
+    pooled = np.concatenate(values)
+    if proportion and np.isin(pooled, (0.0, 1.0)).all():
+        return wilson_interval(int(pooled.sum()), pooled.size)
+    reps = np.zeros(n_boot)
+    for v in values:
+        reps += v[rng.integers(0, v.size, size=(n_boot, v.size))].mean(axis=1)
+    reps /= len(values)
+    low, high = np.quantile(reps, [(1 - _LEVEL) / 2, (1 + _LEVEL) / 2])
+    return float(low), float(high)
+
+
 def bootstrap_rate(episodes: Episodes, *, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = 0
                    ) -> Estimate | None:
     """The seed-averaged mean of per-episode values with its task-bootstrap 95% interval and
-    the sample std of the per-seed means; None without episodes."""
+    the sample std of the per-seed means; None without episodes. With one task per seed, the
+    starts' interval instead (the module's docstring)."""
+    return _estimate(episodes, n_boot, seed, proportion=True)
+
+
+def _estimate(episodes: Episodes, n_boot: int, seed: int, *, proportion: bool
+              ) -> Estimate | None:
     per_seed = _per_seed(episodes)
     if not per_seed:
         return None
     rates = [_rate(tasks) for tasks in per_seed]
-    reps = _boot_means(per_seed, _draws(per_seed, n_boot, np.random.default_rng(seed)))
-    low, high = np.quantile(reps, [(1 - _LEVEL) / 2, (1 + _LEVEL) / 2])
+    rng = np.random.default_rng(seed)
+    if all(len(tasks) == 1 for tasks in per_seed):
+        low, high = _single_task_interval(per_seed, n_boot, rng, proportion)
+    else:
+        reps = _boot_means(per_seed, _draws(per_seed, n_boot, rng))
+        low, high = np.quantile(reps, [(1 - _LEVEL) / 2, (1 + _LEVEL) / 2])
     n = sum(sum(a.size for a in tasks) for tasks in per_seed)
     return Estimate(float(np.mean(rates)), float(low), float(high), sample_std(rates),
                     len(per_seed), n)
@@ -119,7 +162,7 @@ def paired_difference(a: Episodes, b: Episodes, *, n_boot: int = DEFAULT_BOOTSTR
                 diff = (np.asarray(a[s][t][:n], np.float64) - np.asarray(b[s][t][:n],
                                                                           np.float64))
                 shared_a.setdefault(s, {})[t] = list(diff)
-    return bootstrap_rate(shared_a, n_boot=n_boot, seed=seed)
+    return _estimate(shared_a, n_boot, seed, proportion=False)
 
 
 def versus_paper(estimate: Estimate | None, paper: float | None) -> str | None:

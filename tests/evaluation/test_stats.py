@@ -11,6 +11,7 @@ from doppler_cli.evaluation.stats import (
     paired_difference,
     sample_std,
     versus_paper,
+    wilson_interval,
 )
 
 
@@ -89,3 +90,37 @@ def test_versus_paper(low: float, high: float, paper: float, verdict: str) -> No
 
     assert versus_paper(Estimate((low + high) / 2, low, high, None, 1, 10), paper) == verdict
     assert versus_paper(None, paper) is None
+
+
+def test_wilson_interval_matches_its_formula() -> None:
+    # 19 of 20 (the paper's robot runs): centre and half-width of the Wilson score interval
+    z, n, p = 1.959963984540054, 20, 0.95
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    assert wilson_interval(19, 20) == pytest.approx((centre - half, centre + half))
+    low, high = wilson_interval(30, 30)
+    assert high == 1.0 and 0.88 < low < 0.89  # 30 of 30 does not make 100 % certain
+
+
+def test_one_task_gets_the_interval_of_its_starts_not_a_point() -> None:
+    """A single formula (the quadruped's paper task) has no task to resample: the rate's
+    interval is Wilson's over its pooled episodes, so 30 of 30 stays level with 95 %."""
+    eps = {s: {"paper": [1.0] * 10} for s in range(3)}
+    est = bootstrap_rate(eps)
+    assert est is not None and est.mean == 1.0
+    assert (est.low, est.high) == pytest.approx(wilson_interval(30, 30))
+    assert versus_paper(est.scaled(100), 95.0) == "level"
+    mixed = {0: {"paper": [1.0] * 9 + [0.0]}, 1: {"paper": [1.0] * 10}}
+    m = bootstrap_rate(mixed)
+    assert m is not None and (m.low, m.high) == pytest.approx(wilson_interval(19, 20))
+
+
+def test_one_task_paired_difference_resamples_the_starts() -> None:
+    """Differences are not a proportion even when they are all 0 or 1: the starts are
+    bootstrapped within each seed, so a difference on some starts only has a spread."""
+    a = {0: {"paper": [1.0] * 10}, 1: {"paper": [1.0] * 10}}
+    b = {0: {"paper": [1.0] * 5 + [0.0] * 5}, 1: {"paper": [1.0] * 10}}
+    d = paired_difference(a, b)
+    assert d is not None and d.mean == pytest.approx(0.25)
+    assert 0.0 <= d.low < 0.25 < d.high <= 0.5
+    assert (d.low, d.high) != pytest.approx(wilson_interval(5, 20))
