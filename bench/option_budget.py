@@ -4,7 +4,13 @@ An episode stops when its formula becomes true or false, or at the run's step li
 (``plan --max-options`` × the replanning interval, or ``--max-steps``). The planner reads the
 limit only to stop, so the same episode run under a shorter limit L is the same episode cut at
 L: satisfied when it was satisfied at a step ≤ L, otherwise not (open, or violated if it was
-violated before L). This replays a report's ``episodes.csv(.gz)`` under each limit of
+violated before L). That holds for a formula whose every open progression is judged violated
+when the run ends (``ltl.end_value`` false): one built from propositions, their negations,
+``&``, ``|``, ``U`` and ``F`` (Table III's). A formula with ``G``, ``X`` or a negated temporal
+operator can be judged satisfied while still open, at L as at the run's limit, and an env with
+a task reward (PushT: a ``score`` column) runs on after its formula is true; neither can be
+replayed from a verdict and a step count, and each is an error. This replays a report's
+``episodes.csv(.gz)`` under each limit of
 ``--step-limits`` (env steps; for options of k steps, the option budget × k) and prints, per
 (env, row label, mode, condition), the seed-averaged satisfaction with its task-bootstrap 95%
 interval and the paired difference to the run's own limit (the statistics of ``doppler
@@ -26,6 +32,8 @@ from collections import defaultdict
 from typing import Any
 
 from doppler_cli.evaluation.stats import Estimate, bootstrap_rate, paired_difference
+from doppler_cli.ltl import Formula, parse
+from doppler_cli.ltl.syntax import AND, EVENTUALLY, FALSE_OP, NOT, OR, PROP, TRUE_OP, UNTIL
 
 Row = tuple[str, str, str, str]  # env, label, mode, condition
 Episode = tuple[str, int]  # verdict, steps
@@ -38,11 +46,28 @@ def fail(message: str) -> None:
     raise SystemExit(2)
 
 
+def replayable(formula: Formula) -> bool:
+    """Whether an episode of ``formula`` cut at a step limit is judged as this replay says:
+    built from propositions, their negations, ``&``, ``|``, ``U`` and ``F``, every open
+    progression of it is a positive combination of ``U`` / ``F`` formulas (``ltl.end_value``
+    false), so an episode open at the limit is not satisfied."""
+    op = formula.op
+    if op in (PROP, TRUE_OP, FALSE_OP):
+        return True
+    if op == NOT:
+        return formula.args[0].op == PROP
+    if op in (AND, OR, UNTIL, EVENTUALLY):
+        return all(replayable(a) for a in formula.args)
+    return False
+
+
 def read_episodes(path: str, run_limit: int) -> Keyed:
     """``(env, label, mode, condition) -> seed -> task -> start -> (verdict, steps)``; a
-    repeated episode, or one longer than ``run_limit``, is an error."""
+    repeated episode, one longer than ``run_limit``, one with a score (a task reward) or one
+    of a formula :func:`replayable` refuses is an error."""
     opener = gzip.open if path.endswith(".gz") else open
     rows: Keyed = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    formulas: dict[str, bool] = {}
     try:
         with opener(path, "rt", newline="") as fh:
             for n, r in enumerate(csv.DictReader(fh), start=2):
@@ -54,6 +79,15 @@ def read_episodes(path: str, run_limit: int) -> Keyed:
                          f"start {start} under {key}")
                 if steps > run_limit:
                     fail(f"{path}:{n}: steps {steps} exceed --run-limit {run_limit}")
+                if (r.get("score") or "") != "":
+                    fail(f"{path}:{n}: an episode with a score ({r['env']}): its env runs on "
+                         "after the formula is true, so a step limit cannot be replayed")
+                text = r["formula"]
+                if text not in formulas:
+                    formulas[text] = replayable(parse(text))
+                if not formulas[text]:
+                    fail(f"{path}:{n}: formula '{text}' can be judged satisfied while still "
+                         "open (G, X or a negated temporal operator): not replayable")
                 by_start[start] = (r["verdict"], steps)
     except (OSError, KeyError, ValueError) as e:
         fail(f"{path}: not a readable episodes.csv ({e})")

@@ -55,3 +55,46 @@ def test_an_episode_longer_than_the_run_limit_is_named_by_its_line(tmp_path, cap
         option_budget.main([path, "--run-limit", "50", "--step-limits", "20"])
     assert e.value.code == 2
     assert "e.csv:3: steps 80 exceed --run-limit 50" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("formula,replayable", [
+    ("~a U (b & (~c U d))", True), ("F a & F b", True), ("(a | ~b) U c", True),
+    ("G ~a & F b", False),  # open at the limit with only G ~a left: judged satisfied
+    ("F (a & X ~b)", False),  # X ~b progresses to ~b, true on the empty remainder
+    ("~(a U b)", False),
+])
+def test_replayable_formulas_are_those_no_open_progression_of_which_is_satisfied(
+        formula, replayable):
+    from doppler_cli.ltl import parse
+
+    assert option_budget.replayable(parse(formula)) is replayable
+
+
+def test_a_formula_judged_satisfied_while_open_is_refused(tmp_path, capsys):
+    """G ~a & F b, satisfied at the run's limit by the end rule (F b met, G ~a never broken):
+    cut at 20 it would be judged too, so 'satisfied only when steps <= 20' would be wrong."""
+    path = tmp_path / "e.csv"
+    write(path, [("t1", 0, 0, "satisfied", 50)])
+    path.write_text(path.read_text().replace("F a", "G ~a & F b"))
+    with pytest.raises(SystemExit) as e:
+        option_budget.main([str(path), "--run-limit", "50", "--step-limits", "20"])
+    assert e.value.code == 2
+    assert "e.csv:2: formula 'G ~a & F b'" in capsys.readouterr().err
+
+
+def test_an_episode_with_a_task_reward_is_refused(tmp_path, capsys):
+    """PushT runs on after its formula is true until the push's reward: its steps are not
+    when the formula was satisfied."""
+    fields = [*FIELDS, "score"]
+    with (tmp_path / "e.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fields)
+        w.writeheader()
+        w.writerow({"env": "pusht", "method": "doppler", "label": "doppler",
+                    "condition": "nominal", "seed": 0, "split": "val", "task": "t1",
+                    "formula": "F a", "start": 0, "mode": "rollout", "verdict": "satisfied",
+                    "steps": 40, "score": 0.9})
+    with pytest.raises(SystemExit) as e:
+        option_budget.main([str(tmp_path / "e.csv"), "--run-limit", "50", "--step-limits",
+                            "20"])
+    assert e.value.code == 2
+    assert "e.csv:2: an episode with a score (pusht)" in capsys.readouterr().err
