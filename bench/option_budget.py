@@ -6,10 +6,11 @@ limit only to stop, so the same episode run under a shorter limit L is the same 
 L: satisfied when it was satisfied at a step ≤ L, otherwise not (open, or violated if it was
 violated before L). That holds for a formula whose every open progression is judged violated
 when the run ends (``ltl.end_value`` false): one built from propositions, their negations,
-``&``, ``|``, ``U`` and ``F`` (Table III's). A formula with ``G``, ``X`` or a negated temporal
-operator can be judged satisfied while still open, at L as at the run's limit, and an env with
-a task reward (PushT: a ``score`` column) runs on after its formula is true; neither can be
-replayed from a verdict and a step count, and each is an error. This replays a report's
+``&``, ``|``, ``U`` and ``F`` (Table III's). A formula with ``G`` or a negated temporal
+operator can be judged satisfied while still open, at L as at the run's limit (``X`` is outside
+the fragment this checks, so it is refused too), and an env with a task reward (PushT: a
+``score`` column) runs on after its formula is true; neither can be replayed from a verdict
+and a step count, and each is an error. This replays a report's
 ``episodes.csv(.gz)`` under each limit of
 ``--step-limits`` (env steps; for options of k steps, the option budget × k) and prints, per
 (env, row label, mode, condition), the seed-averaged satisfaction with its task-bootstrap 95%
@@ -86,8 +87,9 @@ def read_episodes(path: str, run_limit: int) -> Keyed:
                 if text not in formulas:
                     formulas[text] = replayable(parse(text))
                 if not formulas[text]:
-                    fail(f"{path}:{n}: formula '{text}' can be judged satisfied while still "
-                         "open (G, X or a negated temporal operator): not replayable")
+                    fail(f"{path}:{n}: formula '{text}' is not replayable: only propositions, "
+                         "their negations, &, |, U and F are (G or a negated temporal operator "
+                         "can be judged satisfied while still open)")
                 by_start[start] = (r["verdict"], steps)
     except (OSError, KeyError, ValueError) as e:
         fail(f"{path}: not a readable episodes.csv ({e})")

@@ -60,7 +60,7 @@ def test_an_episode_longer_than_the_run_limit_is_named_by_its_line(tmp_path, cap
 @pytest.mark.parametrize("formula,replayable", [
     ("~a U (b & (~c U d))", True), ("F a & F b", True), ("(a | ~b) U c", True),
     ("G ~a & F b", False),  # open at the limit with only G ~a left: judged satisfied
-    ("F (a & X ~b)", False),  # X ~b progresses to ~b, true on the empty remainder
+    ("F (a & X ~b)", False),  # X: outside the fragment checked, refused
     ("~(a U b)", False),
 ])
 def test_replayable_formulas_are_those_no_open_progression_of_which_is_satisfied(
