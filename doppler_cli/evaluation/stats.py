@@ -16,8 +16,9 @@ A paired difference (two methods on the same episodes) draws the same tasks for 
 With a single task (every seed holds one formula, as the quadruped's paper task) a task draw
 has nothing to resample, and the bootstrap would call 30 successes of 30 an exact 100 %. There
 the starts are the sample: a rate of 0/1 values gets the Wilson score interval of its pooled
-episodes (which stays wide at 0 % and 100 %), any other value (a score, a paired difference)
-a percentile bootstrap of the starts within each seed.
+episodes (which stays wide at 0 % and 100 %) when every seed has as many (so the pooled rate
+is the seed average), any other value (a score, a paired difference, seeds of unequal
+counts) a percentile bootstrap of the starts within each seed.
 
 Everything here is deterministic: the bootstrap's generator is seeded (``seed``), so a report
 is the same bytes each time it is made.
@@ -111,10 +112,12 @@ def wilson_interval(successes: int, n: int) -> tuple[float, float]:
 def _single_task_interval(per_seed: list[list[np.ndarray]], n_boot: int,
                           rng: np.random.Generator, proportion: bool) -> tuple[float, float]:
     """The interval when every seed holds one task: Wilson for a rate of 0/1 values
-    (``proportion``), else the starts resampled within each seed."""
+    (``proportion``) with as many starts in every seed (then the pooled rate is the
+    seed-averaged mean the interval stands beside), else the starts resampled within each
+    seed."""
     values = [tasks[0] for tasks in per_seed]
     pooled = np.concatenate(values)
-    if proportion and np.isin(pooled, (0.0, 1.0)).all():
+    if proportion and np.isin(pooled, (0.0, 1.0)).all() and len({v.size for v in values}) == 1:
         return wilson_interval(int(pooled.sum()), pooled.size)
     reps = np.zeros(n_boot)
     for v in values:

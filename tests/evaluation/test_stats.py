@@ -124,3 +124,13 @@ def test_one_task_paired_difference_resamples_the_starts() -> None:
     assert d is not None and d.mean == pytest.approx(0.25)
     assert 0.0 <= d.low < 0.25 < d.high <= 0.5
     assert (d.low, d.high) != pytest.approx(wilson_interval(5, 20))
+
+
+def test_one_task_with_unequal_starts_per_seed_has_an_interval_around_its_mean() -> None:
+    """The pooled rate of unequal seeds is not the seed average (here 2/22 against 0.5), so
+    Wilson's interval of it would miss the row's own mean: the starts are bootstrapped."""
+    eps = {0: {"paper": [1.0] * 2}, 1: {"paper": [0.0] * 20}}
+    est = bootstrap_rate(eps)
+    assert est is not None and est.mean == pytest.approx(0.5)
+    assert est.low <= est.mean <= est.high
+    assert (est.low, est.high) != pytest.approx(wilson_interval(2, 22))
