@@ -86,7 +86,8 @@ def snapshot_option(f: Callable[..., Any]) -> Callable[..., Any]:
              "over --steps, not a shorter run's. It observes the run, not what it trains: "
              "the final checkpoint is the same without it, --resume does not compare it, and "
              "a resumed run writes the snapshots of the steps it takes. A new run refuses "
-             "existing snapshots of OUTPUT unless --force.")(f)
+             "existing snapshots of OUTPUT unless --force, and a forced run removes those it "
+             "does not rewrite once it ends.")(f)
 
 
 def check_snapshot_every(every: int | None) -> None:

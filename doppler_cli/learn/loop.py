@@ -224,11 +224,24 @@ def run(trainer: Trainer, opts: RunOptions) -> dict[str, Any] | None:
         if type(trainer).snapshot is Trainer.snapshot:
             raise ValueError(f"{trainer.name} writes no snapshots")
     trainer.check_output(paths, opts)
-    if every is not None and not (opts.resume or opts.force):
-        paths.refuse_snapshots()
+    # A new run's model replaces the old one, so the old run's snapshots must go too: refused
+    # without --force; with it, those this run does not rewrite are removed once it ends.
+    stale: list[Path] = []
+    if not opts.resume:
+        if opts.force:
+            stale = paths.snapshots()
+        else:
+            paths.refuse_snapshots()
     cfg, seed = trainer.config, opts.seed
     try:
-        return _run(trainer, opts, paths, cfg, seed)
+        summary = _run(trainer, opts, paths, cfg, seed)
+        if summary is not None and paths.output.exists():
+            written = ({paths.snapshot(s) for s in range(every, cfg.steps + 1, every)}
+                       if every else set())
+            for p in stale:
+                if p not in written:
+                    p.unlink(missing_ok=True)
+        return summary
     except WorkError:
         # A failed write: a metrics file with no state beside it has nothing to continue.
         if paths.metrics.exists() and not paths.state.exists():

@@ -100,15 +100,19 @@ class RunPaths:
         """``RUN/x.pt`` -> ``RUN/x.step-<step>.pt``: the model as it was after ``step`` steps."""
         return self.output.with_name(f"{self.stem}.step-{step}.pt")
 
+    def snapshots(self) -> list[Path]:
+        """The existing snapshots of this output (``RUN/x.step-<digits>.pt``), sorted."""
+        head = self.stem + ".step-"
+        return [p for p in sorted(self.output.parent.glob(glob.escape(head) + "*.pt"))
+                if p.name[len(head):-3].isdigit()]
+
     def refuse_snapshots(self) -> None:
         """Refuse (InputError) an existing snapshot of this output for a new run: another
-        run's snapshots beside this one's would read as one curve (a resumed or forced run
-        replaces those of the steps it takes)."""
-        head = self.stem + ".step-"
-        for p in sorted(self.output.parent.glob(glob.escape(head) + "*.pt")):
-            if p.name[len(head):-3].isdigit():
-                raise InputError("exists: a snapshot of another run (use --force to "
-                                 "overwrite)", path=str(p))
+        run's snapshots beside this one's would read as one curve (a resumed run keeps them
+        and replaces those of the steps it takes; a forced run removes them once it ends)."""
+        for p in self.snapshots():
+            raise InputError("exists: a snapshot of another run (use --force to "
+                             "overwrite)", path=str(p))
 
 
 # -- processes ----------------------------------------------------------------------------------

@@ -124,3 +124,27 @@ def test_cli_writes_snapshots_and_refuses_a_stale_one(run_cli, maze_zarr, tmp_pa
     r = run_cli(*args, "-o", tmp_path / "b" / "diffusion.pt")
     assert r.code == 2 and str(stale) in r.err, r.err
     assert sorted(p.name for p in stale.parent.iterdir()) == ["diffusion.step-3.pt"]
+
+
+def test_cli_a_forced_run_removes_the_old_runs_snapshots_and_any_new_run_refuses_them(
+        run_cli, maze_zarr, tmp_path):
+    """A new run's model replaces the old one, so the old run's snapshots must not stay
+    beside it as one curve: without --force any new run (snapshotting or not) refuses them;
+    with --force, those it does not rewrite are gone once it ends."""
+    out = tmp_path / "diffusion.pt"
+    base = ("train-diffusion", maze_zarr, "--preset", "tiny", "--device", "cpu", "--threads",
+            "1", "--steps", "4", "-o", out)
+    assert run_cli(*base, "--snapshot-every", "1").code == 0
+    assert len(list(tmp_path.glob("diffusion.step-*.pt"))) == 4
+    r = run_cli(*base, "--force", "--snapshot-every", "2")
+    assert r.code == 0, r.err
+    assert sorted(p.name for p in tmp_path.glob("diffusion.step-*.pt")) == [
+        "diffusion.step-2.pt", "diffusion.step-4.pt"]
+    for f in tmp_path.glob("diffusion.*"):  # the model and its state, not the snapshots
+        if ".step-" not in f.name:
+            f.unlink()
+    r = run_cli(*base)  # no --snapshot-every, no --force: the old snapshots are refused
+    assert r.code == 2 and "diffusion.step-2.pt" in r.err, r.err
+    assert not out.exists()
+    assert run_cli(*base, "--force").code == 0
+    assert list(tmp_path.glob("diffusion.step-*.pt")) == []
