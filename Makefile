@@ -56,12 +56,13 @@ test-stages: $(STAMP)
 	$(BIN)/python -m pytest tests/stages
 
 # The suite on TEST_WORKERS processes (pytest-xdist; the tests share no files or ports), so a
-# 2-core machine runs it on both cores; TEST_WORKERS=0 runs it in this one process.
+# 2-core machine runs it on both cores; TEST_WORKERS=0 runs it in this one process. The tests
+# of one shared stage run (tests/stages/conftest.py) keep to one worker (--dist loadgroup).
 TEST_WORKERS ?= 2
 
 test: $(STAMP) check-gl
 	$(BIN)/ruff check doppler_cli tests bench
-	$(BIN)/python -m pytest -n $(TEST_WORKERS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 # One of the paper's tables under its protocol (all tasks x 10 starts x seeds 0 1 2, nominal and
 # perturbed) into docs/results/ (hours at the small preset; a rerun resumes):

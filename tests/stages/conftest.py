@@ -46,6 +46,19 @@ def doppler(*args: object, **kw) -> Ran:
     return run([DOPPLER, *args], **kw)
 
 
+# The session's shared runs (smoke, cluster with unsharded built on it) are made once per
+# process; under pytest-xdist (make test: -n 2 --dist loadgroup) every test that uses one runs
+# in that run's group, on one worker, so each is made once, not once per core.
+_SHARED_RUNS = {"smoke": "smoke", "cluster": "cluster", "unsharded": "cluster"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        groups = {g for f, g in _SHARED_RUNS.items() if f in getattr(item, "fixturenames", ())}
+        if len(groups) == 1:
+            item.add_marker(pytest.mark.xdist_group(groups.pop()))
+
+
 # The smoke sizes of tests/stages: stages/smoke.sh's own (1 task of each file, 1 start, seed 0,
 # doppler, 40 + 30 training steps), with one video per rollout, the domains side by side, and
 # nominal rollouts only (the --perturb path is the same library code for every domain; the

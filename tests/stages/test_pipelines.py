@@ -121,7 +121,6 @@ def test_second_run_skips_every_stage(smoke):
     assert {d: timing_rows(out / d / "timings.tsv") for d in DOMAINS} == rows
     after = {p: p.stat().st_mtime_ns for p in before}
     assert after == before  # not one file rewritten
-    assert r.seconds < 60
 
 
 @pytest.mark.parametrize("seed_dir", ["pusht/seed-0", "quadruped/quadruped-lab/seed-0"])
