@@ -28,11 +28,12 @@ import argparse
 import csv
 import gzip
 import json
-import sys
 from collections import defaultdict
 from typing import Any
 
-from doppler_cli.evaluation.stats import Estimate, bootstrap_rate, paired_difference
+from episode_tables import fail, interval_cell, percent
+
+from doppler_cli.evaluation.stats import bootstrap_rate, paired_difference
 from doppler_cli.ltl import Formula, parse
 from doppler_cli.ltl.syntax import AND, EVENTUALLY, FALSE_OP, NOT, OR, PROP, TRUE_OP, UNTIL
 
@@ -40,11 +41,6 @@ Row = tuple[str, str, str, str]  # env, label, mode, condition
 Episode = tuple[str, int]  # verdict, steps
 Keyed = dict[Row, dict[int, dict[str, dict[int, Episode]]]]
 
-
-def fail(message: str) -> None:
-    """One line on stderr, exit 2 (the project's bad-input convention)."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def replayable(formula: Formula) -> bool:
@@ -112,13 +108,6 @@ def at_limit(by_seed: dict[int, dict[str, dict[int, Episode]]], limit: int
             for seed, tasks in by_seed.items()}
 
 
-def _pct(e: Estimate | None) -> dict[str, float] | None:
-    if e is None:
-        return None
-    e = e.scaled(100.0)
-    return {"mean": round(e.mean, 1), "low": round(e.low, 1), "high": round(e.high, 1)}
-
-
 def replay(rows: Keyed, limits: list[int], run_limit: int) -> list[dict[str, Any]]:
     """Per row and limit: satisfaction and the paired difference to ``run_limit``."""
     out = []
@@ -127,17 +116,10 @@ def replay(rows: Keyed, limits: list[int], run_limit: int) -> list[dict[str, Any
         for limit in limits:
             cut = at_limit(rows[key], limit)
             out.append({"env": key[0], "label": key[1], "mode": key[2], "condition": key[3],
-                        "limit": limit, "satisfaction": _pct(bootstrap_rate(cut)),
+                        "limit": limit, "satisfaction": percent(bootstrap_rate(cut)),
                         "paired_to_run_limit": (None if limit == run_limit else
-                                                _pct(paired_difference(cut, own)))})
+                                                percent(paired_difference(cut, own)))})
     return out
-
-
-def _ci(e: dict[str, float] | None, sign: bool = False) -> str:
-    if e is None:
-        return "–"
-    f = "{:+.1f}" if sign else "{:.1f}"
-    return f"{f.format(e['mean'])} [{f.format(e['low'])}, {f.format(e['high'])}]"
 
 
 def markdown(result: list[dict[str, Any]], run_limit: int) -> str:
@@ -145,8 +127,8 @@ def markdown(result: list[dict[str, Any]], run_limit: int) -> str:
              f"paired to {run_limit} |", "|---|---|---|---|---:|---|---|"]
     for r in result:
         lines.append(f"| {r['env']} | `{r['label']}` | {r['mode']} | {r['condition']} | "
-                     f"{r['limit']} | {_ci(r['satisfaction'])} | "
-                     f"{_ci(r['paired_to_run_limit'], True)} |")
+                     f"{r['limit']} | {interval_cell(r['satisfaction'])} | "
+                     f"{interval_cell(r['paired_to_run_limit'], True)} |")
     return "\n".join(lines)
 
 

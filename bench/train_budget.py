@@ -31,20 +31,16 @@ import csv
 import glob
 import gzip
 import json
-import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from doppler_cli.evaluation.stats import Estimate, bootstrap_rate, paired_difference
+from episode_tables import fail, interval_cell, percent
+
+from doppler_cli.evaluation.stats import bootstrap_rate, paired_difference
 
 ROLES = ("diffusion", "critic")
 
-
-def fail(message: str) -> None:
-    """One line on stderr, exit 2 (the project's bad-input convention)."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 Keyed = dict[tuple[str, str], dict[int, dict[str, dict[int, float]]]]
@@ -89,14 +85,6 @@ def as_lists(keyed: dict[int, dict[str, dict[int, float]]],
     return out
 
 
-def _pct(e: Estimate | None) -> dict[str, float] | None:
-    if e is None:
-        return None
-    e = e.scaled(100.0)
-    return {"mean": round(e.mean, 1), "low": round(e.low, 1), "high": round(e.high, 1),
-            "seeds": e.seeds, "episodes": e.episodes}
-
-
 def last_metrics(path: Path) -> dict[str, Any] | None:
     """The last record of a ``*.metrics.jsonl`` that has a step (None when there is none)."""
     if not path.exists():
@@ -136,25 +124,19 @@ def compare(base: Keyed, new: Keyed) -> list[dict[str, Any]]:
     for key in sorted(set(base) & set(new)):
         b, n = as_lists(base[key], new[key]), as_lists(new[key], base[key])
         d = paired_difference(n, b)
-        rows.append({"mode": key[0], "condition": key[1], "base": _pct(bootstrap_rate(b)),
-                     "new": _pct(bootstrap_rate(n)), "paired_new_minus_base": _pct(d),
+        rows.append({"mode": key[0], "condition": key[1], "base": percent(bootstrap_rate(b)),
+                     "new": percent(bootstrap_rate(n)), "paired_new_minus_base": percent(d),
                      "holds": None if d is None else d.high >= 0.0})
     return rows
-
-
-def _ci(e: dict[str, float] | None, sign: bool = False) -> str:
-    if e is None:
-        return "–"
-    f = "{:+.1f}" if sign else "{:.1f}"
-    return f"{f.format(e['mean'])} [{f.format(e['low'])}, {f.format(e['high'])}]"
 
 
 def markdown(result: dict[str, Any]) -> str:
     lines = ["| mode | condition | base % [95% CI] | new % [95% CI] | paired new − base | holds |",
              "|---|---|---|---|---|---|"]
     for r in result["satisfaction"]:
-        lines.append(f"| {r['mode']} | {r['condition']} | {_ci(r['base'])} | {_ci(r['new'])} | "
-                     f"{_ci(r['paired_new_minus_base'], True)} | "
+        lines.append(f"| {r['mode']} | {r['condition']} | {interval_cell(r['base'])} | "
+                     f"{interval_cell(r['new'])} | "
+                     f"{interval_cell(r['paired_new_minus_base'], True)} | "
                      f"{'–' if r['holds'] is None else 'yes' if r['holds'] else 'no'} |")
     if "training" in result:
         t = result["training"]

@@ -3,11 +3,13 @@ its formula became true within the limit (the planner reads the limit only to st
 
 import csv
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "option_budget.py"
+sys.path.insert(0, str(SCRIPT.parent))  # as `python bench/option_budget.py` finds its sibling
 spec = importlib.util.spec_from_file_location("option_budget", SCRIPT)
 option_budget = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(option_budget)
