@@ -137,7 +137,7 @@ def evidence_rows(rows: Sequence[Mapping[str, Any]], paper_numbers: Any, label_o
                 row[name] = None
                 continue
             scale = 1.0 if name == "roll_score" else 100.0
-            est = bootstrap_rate(q[name])
+            est = bootstrap_rate(q[name], proportion=name != "roll_score")
             cell = _est(est, scale)
             fig = paper.get(name)
             cell["paper"] = None if fig is None else fig[0]

@@ -127,12 +127,13 @@ def _single_task_interval(per_seed: list[list[np.ndarray]], n_boot: int,
     return float(low), float(high)
 
 
-def bootstrap_rate(episodes: Episodes, *, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = 0
-                   ) -> Estimate | None:
+def bootstrap_rate(episodes: Episodes, *, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = 0,
+                   proportion: bool = True) -> Estimate | None:
     """The seed-averaged mean of per-episode values with its task-bootstrap 95% interval and
     the sample std of the per-seed means; None without episodes. With one task per seed, the
-    starts' interval instead (the module's docstring)."""
-    return _estimate(episodes, n_boot, seed, proportion=True)
+    starts' interval instead (the module's docstring): Wilson's only for a ``proportion``
+    (0/1 verdicts), never for a score that happens to be 0 or 1 on every episode."""
+    return _estimate(episodes, n_boot, seed, proportion=proportion)
 
 
 def _estimate(episodes: Episodes, n_boot: int, seed: int, *, proportion: bool

@@ -134,3 +134,15 @@ def test_one_task_with_unequal_starts_per_seed_has_an_interval_around_its_mean()
     assert est is not None and est.mean == pytest.approx(0.5)
     assert est.low <= est.mean <= est.high
     assert (est.low, est.high) != pytest.approx(wilson_interval(2, 22))
+
+
+def test_a_single_task_score_is_not_read_as_a_proportion() -> None:
+    """A score of 0 or 1 on every start (PushT's coverage can be) is still a score: its
+    single-task interval is the starts' bootstrap, not Wilson's."""
+    eps = {s: {"paper": [1.0] * 9 + [0.0]} for s in range(3)}
+    rate = bootstrap_rate(eps)
+    score = bootstrap_rate(eps, proportion=False)
+    assert rate is not None and score is not None and rate.mean == score.mean == 0.9
+    assert (rate.low, rate.high) == pytest.approx(wilson_interval(27, 30))
+    assert (score.low, score.high) != pytest.approx(wilson_interval(27, 30))
+    assert score.low < 0.9 < score.high <= 1.0
