@@ -10,11 +10,13 @@ import click
 
 from doppler_cli.commands._options import state
 from doppler_cli.commands._training import (
+    check_snapshot_every,
     check_threads,
     device_options,
     preset_option,
     resume_option,
     settings_options,
+    snapshot_option,
 )
 from doppler_cli.learn.regressor_config import PRESETS, RegressorTrainConfig
 
@@ -36,10 +38,12 @@ from doppler_cli.learn.regressor_config import PRESETS, RegressorTrainConfig
                "scale, GPU).")
 @settings_options(RegressorTrainConfig, PRESETS)
 @resume_option
+@snapshot_option
 @device_options(threads="CPU threads (default: torch's).")
 def train_regressor_command(
     dataset: str, plan_path: str, closure_path: str, output: str, preset: str, resume: bool,
-    device: str, threads: int | None, force: bool, seed: int | None, **settings: Any,
+    snapshot_every: int | None, device: str, threads: int | None, force: bool,
+    seed: int | None, **settings: Any,
 ) -> None:
     """Train LTLDoG-R's satisfaction regressor R(x_t, t, φ) on DATASET for the PLAN model.
 
@@ -53,7 +57,8 @@ def train_regressor_command(
     in the checkpoint, and ltldog-r guides by it accordingly). Writes OUTPUT atomically (with
     the plan model's content hash, so `plan --method ltldog-r` refuses another plan model) and
     prints one JSON summary line; beside it <stem>.train.pt (for --resume; SIGTERM/SIGINT save
-    it and exit 128+signal) and <stem>.metrics.jsonl.
+    it and exit 128+signal) and <stem>.metrics.jsonl; with --snapshot-every,
+    <stem>.step-<step>.pt.
     """
     from doppler_cli.artifacts import check_not_input
     from doppler_cli.learn.data import load_closure, load_labelled_data
@@ -65,6 +70,7 @@ def train_regressor_command(
 
     config = resolve_config(preset, parse_overrides(RegressorTrainConfig, settings))
     check_threads(threads)
+    check_snapshot_every(snapshot_every)
     check_not_input(output, [dataset, plan_path, closure_path])
     closure, closure_hash = load_closure(closure_path)
     data = load_labelled_data(dataset)
@@ -78,6 +84,6 @@ def train_regressor_command(
         inputs=inputs, input_paths=[*data.base.paths, closure_path, plan_path],
         seed=state().resolve_seed(seed), device=device, resume=resume, force=force,
         argv=["doppler", *sys.argv[1:]], closure_path=closure_path, threads=threads,
-        regions=regions,
+        regions=regions, snapshot_every=snapshot_every,
     )
     print_summary(summary)

@@ -184,10 +184,10 @@ class Trainer(ABC):
     def finish(self, done: Done) -> dict[str, Any]:
         """Write the checkpoint (and a preview); returns the summary (rank 0)."""
 
+    @abstractmethod
     def snapshot(self, done: Done, path: Path) -> None:
         """Write to ``path`` (atomically, replacing it) the checkpoint ``finish`` would write
-        as of ``done``, without preview or summary (rank 0; only trainers that have it)."""
-        raise NotImplementedError(f"{self.name} writes no snapshots")
+        as of ``done``, without preview or summary (rank 0)."""
 
 
 @contextlib.contextmanager
@@ -218,11 +218,8 @@ def run(trainer: Trainer, opts: RunOptions) -> dict[str, Any] | None:
     """Train with ``trainer`` (module docstring); the summary on rank 0, None elsewhere."""
     paths = RunPaths.of(opts.output)
     every = opts.snapshot_every
-    if every is not None:
-        if every < 1:
-            raise InputError(f"--snapshot-every must be >= 1, got {every}")
-        if type(trainer).snapshot is Trainer.snapshot:
-            raise ValueError(f"{trainer.name} writes no snapshots")
+    if every is not None and every < 1:
+        raise InputError(f"--snapshot-every must be >= 1, got {every}")
     trainer.check_output(paths, opts)
     # A new run's model replaces the old one, so the old run's snapshots must go too: refused
     # without --force; with it, those this run does not rewrite are removed once it ends.

@@ -397,10 +397,15 @@ class RegressorTrainer(Trainer):
     def state_last(self) -> tuple[str, Any]:
         return ("last", dict(self.last))
 
-    def finish(self, done: Done) -> dict[str, Any]:
-        config, data, held, last, paths = self.config, self.data, self.held, self.last, \
-            done.paths
-        final = evaluate(self.model, self.plan, self.graphs, held) if held is not None else {}
+    def final_accuracy(self) -> dict[str, float]:
+        """The held-out accuracy of the regressor as it is now (empty without held-out pairs)."""
+        held = self.held
+        return evaluate(self.model, self.plan, self.graphs, held) if held is not None else {}
+
+    def payload(self, done: Done, final: Mapping[str, Any]) -> dict[str, Any]:
+        """The checkpoint as of ``done`` with held-out accuracy ``final``: the output's, or a
+        snapshot's."""
+        config, data, held, last = self.config, self.data, self.held, self.last
         training = {
             "steps": done.step, "seed": done.seed, "batch_size": config.batch_size,
             "final_loss": last.get("loss"), "positive_rate": self.positive_rate,
@@ -410,12 +415,21 @@ class RegressorTrainer(Trainer):
             "eval_pairs": len(held.labels) if held else 0, **final,
         }
         pc = self.plan.config
-        payload = regressor_payload(
+        return regressor_payload(
             self.model, env_id=data.base.env_id, env_spec=self.env_spec or data.base.env_spec,
             plan={"content_hash": self.plan_hash, "horizon": pc.horizon,
                   "n_diffusion_steps": pc.n_diffusion_steps},
             training=training, provenance=done.provenance)
+
+    def snapshot(self, done: Done, path: Path) -> None:
+        save_regressor(path, self.payload(done, self.final_accuracy()), force=True)
+
+    def finish(self, done: Done) -> dict[str, Any]:
+        config, data, last, paths = self.config, self.data, self.last, done.paths
+        final = self.final_accuracy()
+        payload = self.payload(done, final)
         save_regressor(paths.output, payload, force=done.replace)
+        pc = self.plan.config
         return {
             "output": str(paths.output), "content_hash": payload["content_hash"],
             "env_id": data.base.env_id, "steps": done.step, "horizon": pc.horizon,
@@ -450,6 +464,7 @@ def train(
     closure_path: str = "<closure>",
     threads: int | None = None,
     regions: RegionSpec | None = None,
+    snapshot_every: int | None = None,
 ) -> dict[str, Any]:
     """Train the regressor for the long-horizon ``plan`` model and write its checkpoint;
     returns the summary dict.
@@ -460,12 +475,15 @@ def train(
     TrainingInterrupted on SIGTERM/SIGINT after saving the state. ``threads`` sets torch's CPU
     threads. ``regions``: what ``config.target == "value"`` scores positions against (the
     dataset's labelling regions, :func:`dataset_regions`; default the env spec's).
+    ``snapshot_every`` N also writes the regressor as it was after every N steps
+    (``learn.loop``).
     """
     trainer = RegressorTrainer(data, closure, plan, config, plan_hash=plan_hash,
                                env_spec=env_spec, inputs=inputs, seed=seed,
                                closure_path=closure_path, regions=regions)
     summary = run(trainer, RunOptions(output=output, seed=seed, device=device, resume=resume,
                                       force=force, threads=threads, argv=argv,
-                                      show_progress=show_progress, input_paths=input_paths))
+                                      show_progress=show_progress, input_paths=input_paths,
+                                      snapshot_every=snapshot_every))
     assert summary is not None  # one process: always rank 0
     return summary

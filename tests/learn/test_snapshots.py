@@ -148,3 +148,30 @@ def test_cli_a_forced_run_removes_the_old_runs_snapshots_and_any_new_run_refuses
     assert not out.exists()
     assert run_cli(*base, "--force").code == 0
     assert list(tmp_path.glob("diffusion.step-*.pt")) == []
+
+
+def test_regressor_snapshots_are_the_shorter_runs_and_leave_the_final_as_it_was(tmp_path):
+    """LTLDoG-R's regressor snapshots like the other trainers: its step-N snapshot is the
+    N-step run's checkpoint, and snapshots leave the final checkpoint as it was."""
+    from test_train_regressor import _corridor, _plan_model
+
+    from doppler_cli.learn import train_regressor
+    from doppler_cli.models.regressor import load_regressor
+
+    data = _corridor(n_episodes=20)
+    closure = build_closure(["F p1", "F p0"], ["p0", "p1"])
+    plan = _plan_model(data.obs, data.action)
+
+    def regressor(out, steps: int, **kw) -> None:
+        config = train_regressor.resolve_config("tiny", {"steps": steps, "log_every": 2,
+                                                         "batch_size": 16, "eval_pairs": 64})
+        train_regressor.train(data, closure, plan, config, out, plan_hash="h", seed=0,
+                              show_progress=False, threads=1, **kw)
+
+    regressor(tmp_path / "a" / "regressor.pt", 4, snapshot_every=2)
+    regressor(tmp_path / "b" / "regressor.pt", 4)
+    regressor(tmp_path / "c" / "regressor.pt", 2)
+    _same_weights(_load(tmp_path / "a" / "regressor.pt"), _load(tmp_path / "b" / "regressor.pt"))
+    _same_weights(_load(tmp_path / "a" / "regressor.step-2.pt"),
+                  _load(tmp_path / "c" / "regressor.pt"))
+    load_regressor(tmp_path / "a" / "regressor.step-2.pt", env_id="corridor")
