@@ -75,7 +75,7 @@ def resume_option(f: Callable[..., Any]) -> Callable[..., Any]:
 
 def snapshot_option(f: Callable[..., Any]) -> Callable[..., Any]:
     """``--snapshot-every N``: also write the model every N steps (checked by
-    :func:`check_snapshot_every`; ``learn.loop``)."""
+    ``learn.loop.check_snapshot_every``)."""
     return click.option(
         "--snapshot-every", type=int, default=None, metavar="N",
         help="Also write the model as it was after steps N, 2N, ... beside OUTPUT as "
@@ -89,11 +89,6 @@ def snapshot_option(f: Callable[..., Any]) -> Callable[..., Any]:
              "existing snapshots of OUTPUT unless --force, and a forced run removes those it "
              "does not rewrite once it ends.")(f)
 
-
-def check_snapshot_every(every: int | None) -> None:
-    """InputError for ``--snapshot-every`` below 1 (None: no snapshots)."""
-    if every is not None and every < 1:
-        raise InputError(f"--snapshot-every must be >= 1, got {every}")
 
 
 def device_options(*, threads: str) -> Decorator:

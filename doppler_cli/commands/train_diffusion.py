@@ -8,7 +8,6 @@ import click
 
 from doppler_cli.commands._options import state
 from doppler_cli.commands._training import (
-    check_snapshot_every,
     check_threads,
     device_options,
     preset_option,
@@ -53,6 +52,7 @@ def train_diffusion_command(
     from doppler_cli.artifacts import check_not_input
     from doppler_cli.learn.data import load_training_data
     from doppler_cli.learn.diffusion_config import resolve_config
+    from doppler_cli.learn.loop import check_snapshot_every
     from doppler_cli.learn.run import print_summary
     from doppler_cli.learn.settings import parse_overrides
     from doppler_cli.learn.train_diffusion import train

@@ -10,7 +10,6 @@ import click
 
 from doppler_cli.commands._options import state
 from doppler_cli.commands._training import (
-    check_snapshot_every,
     check_threads,
     device_options,
     preset_option,
@@ -62,6 +61,7 @@ def train_regressor_command(
     """
     from doppler_cli.artifacts import check_not_input
     from doppler_cli.learn.data import load_closure, load_labelled_data
+    from doppler_cli.learn.loop import check_snapshot_every
     from doppler_cli.learn.regressor_config import resolve_config
     from doppler_cli.learn.run import print_summary
     from doppler_cli.learn.settings import parse_overrides

@@ -214,12 +214,18 @@ def writing(path: Path, what: str) -> Iterator[None]:
         raise WorkError(f"could not write the {what} {path}: {reason}") from None
 
 
+def check_snapshot_every(every: int | None) -> None:
+    """InputError for ``--snapshot-every`` below 1 (None: no snapshots); the commands call it
+    before loading any input."""
+    if every is not None and every < 1:
+        raise InputError(f"--snapshot-every must be >= 1, got {every}")
+
+
 def run(trainer: Trainer, opts: RunOptions) -> dict[str, Any] | None:
     """Train with ``trainer`` (module docstring); the summary on rank 0, None elsewhere."""
     paths = RunPaths.of(opts.output)
     every = opts.snapshot_every
-    if every is not None and every < 1:
-        raise InputError(f"--snapshot-every must be >= 1, got {every}")
+    check_snapshot_every(every)
     trainer.check_output(paths, opts)
     # A new run's model replaces the old one, so the old run's snapshots must go too: refused
     # without --force; with it, those this run does not rewrite are removed once it ends.
