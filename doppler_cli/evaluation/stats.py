@@ -133,11 +133,6 @@ def bootstrap_rate(episodes: Episodes, *, n_boot: int = DEFAULT_BOOTSTRAP, seed:
     the sample std of the per-seed means; None without episodes. With one task per seed, the
     starts' interval instead (the module's docstring): Wilson's only for a ``proportion``
     (0/1 verdicts), never for a score that happens to be 0 or 1 on every episode."""
-    return _estimate(episodes, n_boot, seed, proportion=proportion)
-
-
-def _estimate(episodes: Episodes, n_boot: int, seed: int, *, proportion: bool
-              ) -> Estimate | None:
     per_seed = _per_seed(episodes)
     if not per_seed:
         return None
@@ -166,7 +161,7 @@ def paired_difference(a: Episodes, b: Episodes, *, n_boot: int = DEFAULT_BOOTSTR
                 diff = (np.asarray(a[s][t][:n], np.float64) - np.asarray(b[s][t][:n],
                                                                           np.float64))
                 shared_a.setdefault(s, {})[t] = list(diff)
-    return _estimate(shared_a, n_boot, seed, proportion=False)
+    return bootstrap_rate(shared_a, n_boot=n_boot, seed=seed, proportion=False)
 
 
 def versus_paper(estimate: Estimate | None, paper: float | None) -> str | None:
