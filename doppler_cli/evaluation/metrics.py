@@ -57,6 +57,7 @@ DEFAULT_SETTINGS = {"m": 4, "zeta": 1.0}
 # --option-select).
 OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan",
                      "precision": "float32", "critic_inputs": "rows", "critic_target": "plain",
+                     "critic_reward": "learned",  # "known": Q = r_Ψ + (1 - end) H
                      "sampling_steps": 0,  # 0: all T reverse steps (plan --sampling-steps)
                      "inpaint": "obs",  # the option model's start conditioning
                      "max_steps": 0}  # 0: the env's own step limit (a longer one is recorded)
@@ -104,12 +105,15 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # long-horizon baselines' execution for the env's episode limit, holding the last waypoint
 # (plan --open-loop-steps limit), is the reference code's protocol behind their published
 # figures, so those rows stand beside them too.
-# What the critic sees of an option and how its targets are bounded (train-critic
-# --option-labels, --clip-target) are choices inside Algorithm 1, which the paper leaves open:
+# What the critic sees of an option, how its targets are bounded and whether its option reward
+# is computed rather than learned (train-critic --option-labels, --clip-target,
+# --known-reward: the function class of Q, the loss unchanged) are choices inside Algorithm 1,
+# which the paper leaves open:
 # such a row is still the paper's method, named by its label. So is what of the start state
 # the option model is conditioned on (train-diffusion --inpaint: the full obs, or the position
 # only as in the official code): the paper says "conditioned on s_0" and leaves it open.
-DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target", "inpaint")
+DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target",
+                       "critic_reward", "inpaint")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

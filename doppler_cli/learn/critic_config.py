@@ -117,6 +117,16 @@ class CriticTrainConfig:
         "spec's regions, which must reproduce data/labels). Recorded in the critic, so the "
         "planner computes the same features for its candidates. Default: off (the option's "
         "rows only).", kind="flag", default=False)
+    # Q = r_Ψ + (1 − end) H: the option's LTL reward computed from φ and its labels, not
+    # learned (models.critic, "Known reward"); needs option_labels.
+    known_reward: bool = setting(
+        "Compute the option's LTL reward instead of learning it: Q(s, φ, o) = r(φ, labels of "
+        "o) + (1 - end) H(s, φ, o), with r the paper's discounted option reward along φ's "
+        "progression over the option's labels, end 1 where that progression ends the episode "
+        "(false; true without a task reward) and H the network. The loss and the targets are "
+        "Algorithm 1's. Needs --option-labels (the labeller) and every obs dim of the option "
+        "(no --option-dims). Recorded in the critic, so the planner scores its candidates the "
+        "same way. Default: off (Q is the network's output).", kind="flag", default=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -131,24 +141,31 @@ class CriticTrainConfig:
             del d["clip_target"]  # absent by default: configs of earlier runs stay
         if not self.option_labels:
             del d["option_labels"]  # absent by default: configs of earlier runs stay
+        if not self.known_reward:
+            del d["known_reward"]  # absent by default: configs of earlier runs stay
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,
                       propositions: Sequence[str],
-                      regions: Mapping[str, Any] | None = None) -> CriticConfig:
+                      regions: Mapping[str, Any] | None = None, *,
+                      true_terminal: bool = True) -> CriticConfig:
         """The critic's config; ``regions`` (a region spec dict) is the labeller of
-        ``option_labels``, required with it and ignored without."""
+        ``option_labels``, required with it and ignored without; ``true_terminal``: whether
+        ``true`` ends an episode (False where a task reward goes on after it), for
+        ``known_reward``."""
         from doppler_cli.models.critic import CriticConfig
 
         if self.option_labels and regions is None:
             raise ValueError("option_labels needs the labeller's regions")
+        known = ({"gamma": self.gamma, "true_terminal": bool(true_terminal)}
+                 if self.known_reward else None)
         return CriticConfig(obs_dim=obs_dim, act_dim=act_dim, horizon=horizon,
                             propositions=tuple(propositions), hidden=self.hidden,
                             gnn_hidden=self.gnn_hidden, gnn_layers=self.gnn_layers,
                             option_actions=self.option_actions,
                             shared_encoder=self.shared_encoder, option_dims=self.option_dims,
                             option_labels=dict(regions) if self.option_labels and regions
-                            is not None else None)
+                            is not None else None, known_reward=known)
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -205,4 +222,7 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
     if cfg.bank_states % cfg.bank_chunks:
         raise InputError(f"--bank-states {cfg.bank_states} must be a multiple of "
                          f"--bank-chunks {cfg.bank_chunks}")
+    if cfg.known_reward and (not cfg.option_labels or cfg.option_dims is not None):
+        raise InputError("--known-reward needs --option-labels (the labeller of the "
+                         "option's rows) and every obs dim of the option (no --option-dims)")
     return cfg

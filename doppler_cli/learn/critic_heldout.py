@@ -17,10 +17,10 @@ import torch
 from torch import Tensor
 
 from doppler_cli.ltl import Closure
-from doppler_cli.models.critic import TwinCritic
+from doppler_cli.models.critic import TwinCritic, with_known
 from doppler_cli.models.rgcn import FormulaGraphs
 
-from .transitions import monte_carlo_outcomes, progress_windows
+from .transitions import known_terms, monte_carlo_outcomes, progress_windows
 
 __all__ = ["HeldOut", "build_heldout", "heldout_agreement"]
 
@@ -38,6 +38,8 @@ class HeldOut:
     formulas: np.ndarray
     outcome: np.ndarray
     in_window: np.ndarray
+    # A ``known_reward`` critic's computed part (r_Ψ, free) of each pair (None without one).
+    known: tuple[Tensor, Tensor] | None = None
 
     def __len__(self) -> int:
         return len(self.outcome)
@@ -62,9 +64,15 @@ def build_heldout(closure: Closure, assign: np.ndarray, episode_ends: np.ndarray
     rows = np.lib.stride_tricks.sliding_window_view(assign, k)[starts[w] + 1]
     own = progress_windows(closure, f, rows, gamma)
     win = windows_fn(w)
+    known = None
+    if critic.config.known_reward is not None:
+        r_np, free_np = known_terms(closure, own.reward, own.next_formula,
+                                    critic.config.known_reward["true_terminal"])
+        known = (torch.as_tensor(r_np, device=win.device),
+                 torch.as_tensor(free_np, device=win.device))
     return HeldOut(states=win[:, 0, critic.config.act_dim:], options=critic.option_features(win),
                    formulas=f, outcome=np.sign(mc.reward[keep]).astype(np.int8),
-                   in_window=own.done)
+                   in_window=own.done, known=known)
 
 
 @torch.no_grad()
@@ -74,7 +82,10 @@ def heldout_agreement(critic: TwinCritic, graphs: FormulaGraphs, held: HeldOut
     pairs decided inside the option window, and for pairs decided later (positive/negative)."""
     pos = torch.as_tensor(held.formulas, dtype=torch.long, device=held.states.device)
     emb = critic.embed1(graphs.all())[pos]
-    q1 = critic.q1.value(held.states, held.options, emb).cpu().numpy()
+    q1 = critic.q1.value(held.states, held.options, emb)
+    if held.known is not None:
+        q1 = with_known(q1, *held.known)
+    q1 = q1.cpu().numpy()
     agree = np.sign(q1) == held.outcome
     later = ~held.in_window
     out = {"heldout_agree": float(agree.mean()), "heldout_pairs": len(held)}

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from doppler_cli.models.critic import TwinCritic
+from doppler_cli.models.critic import TwinCritic, with_known
 from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.rgcn import GraphTensors
 from doppler_cli.models.sampling import sample_iid
@@ -31,6 +31,7 @@ from doppler_cli.runtime import key_generator
 __all__ = [
     "BankTargets",
     "FreshTargets",
+    "KnownOutcomes",
     "Proposer",
     "TargetSource",
     "WindowRun",
@@ -44,6 +45,9 @@ __all__ = [
 # Proposer: (start obs (B, obs_dim) data units, m, generator on the model's device) ->
 # (B, m, H, D) normalized option trajectories.
 Proposer = Callable[[Tensor, int, torch.Generator], Tensor]
+# KnownOutcomes: (proposal features (B, M, O), φ_k closure rows (B,)) -> (r_Ψ, free) (B, M),
+# the computed part of a ``known_reward`` critic's target values (``learn.train_critic``).
+KnownOutcomes = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
 TAG_BANK = 1  # the key of bank fills' generators (seed, rank, TAG_BANK, fill)
 
 
@@ -93,15 +97,21 @@ def bellman_targets(
     generator: torch.Generator | None = None,
     embeddings: tuple[Tensor, Tensor] | None = None,
     bound: float | None = None,
+    known: KnownOutcomes | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Targets of Algorithm 1 for a batch: the proposal (B, M, O) with the highest target Q1
     at (s_k, φ_k), plus clipped Gaussian noise, scored by both target critics; returns
     ``(y (B,), index of the chosen proposal (B,))``. ``embeddings``: ``target.embed(graph)``
     when the caller already holds it (the target networks change only at a Polyak update);
-    ``bound``: clip ``y`` to [−bound, bound] (:func:`td_targets`)."""
+    ``bound``: clip ``y`` to [−bound, bound] (:func:`td_targets`); ``known`` (a critic with
+    ``known_reward``): the proposals' ``(r_Ψ, free)`` (B, M) under φ_k, so each target value is
+    ``r_Ψ + free · H'`` (``models.critic.with_known``) of the proposal as sampled."""
     e1, e2 = target.embed(graph) if embeddings is None else embeddings
     f1, f2 = e1[next_pos], e2[next_pos]
     q_all = target.q1.value(next_state[:, None, :], proposals, f1[:, None, :])
+    if known is not None:
+        r_p, free_p = known(proposals, next_pos)
+        q_all = with_known(q_all, r_p, free_p)
     best = q_all.argmax(dim=1)
     chosen = proposals[torch.arange(proposals.shape[0], device=proposals.device), best]
     if noise_std > 0:
@@ -118,6 +128,10 @@ def bellman_targets(
             chosen = torch.cat([rows, labels], dim=-1)
     q1n = target.q1.value(next_state, chosen, f1)
     q2n = target.q2.value(next_state, chosen, f2)
+    if known is not None:
+        rows = torch.arange(proposals.shape[0], device=proposals.device)
+        r_b, free_b = r_p[rows, best], free_p[rows, best]
+        q1n, q2n = with_known(q1n, r_b, free_b), with_known(q2n, r_b, free_b)
     return td_targets(reward, done, q1n, q2n, gamma, k, bound), best
 
 

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from doppler_cli.ltl import Closure, Formula, formula_depth, parse, progress
-from doppler_cli.models.critic import TwinCritic
+from doppler_cli.models.critic import TwinCritic, known_outcomes, with_known
 from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.rgcn import FormulaGraphs
 from doppler_cli.models.sampling import sample_iid
@@ -125,8 +125,14 @@ def critic_map(
     emb = critic.embed1(FormulaGraphs(list(formulas), critic.config.propositions,
                                           device=dev).all())
     panels = []
+    truth = (critic.option_truth(options).cpu().numpy()
+             if critic.config.known_reward is not None else None)
     for j, phi in enumerate(formulas):
         q = critic.q1.value(state[:, None, :], options, emb[j][None, None, :])
+        if truth is not None:  # Q = r_Ψ + (1 − end) H (models.critic, "Known reward")
+            r_np, free_np = known_outcomes(critic.config, [phi] * len(pts), truth)
+            q = with_known(q, torch.as_tensor(r_np, device=dev),
+                           torch.as_tensor(free_np, device=dev))
         best = q.max(dim=1).values.cpu().numpy()
         plain = draw_schematic(sch, size=size)
         titled = draw_schematic(sch, size=size,

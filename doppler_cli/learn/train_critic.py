@@ -19,6 +19,11 @@ One step, for a batch of B transitions ``(s_0, φ, o, r, s_k, φ_k, done)``:
    ``(Q1 − y)² + (Q2 − y)²``, one Adam step on both critics;
 5. Polyak ``τ = 0.005`` on the target networks every ``target_every`` = 2 steps.
 
+With ``--known-reward`` every Q above is ``r_Ψ + (1 − end) H`` (``models.critic``, "Known
+reward"): the windows' r_Ψ and φ_k from the table's LTL part (:meth:`TransitionTable.ltl_lookup`),
+the proposals' from the labels of their rows progressed through the closure; the loss is the
+same, so H regresses ``y − r_Ψ``.
+
 Formula embeddings: the closure is one DAG of its distinct sub-formulas (``models.rgcn``),
 encoded whole once per step by the online encoder (for the φ's) and once by the target
 encoder (for the φ_k's); each row gathers its formula's root.
@@ -77,6 +82,7 @@ from doppler_cli.models.critic import (
     make_target,
     polyak_update,
     save_critic,
+    with_known,
 )
 from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.normalizer import LimitsNormalizer
@@ -88,6 +94,7 @@ from .critic_heldout import HeldOut, build_heldout, heldout_agreement
 from .critic_targets import (
     BankTargets,
     FreshTargets,
+    KnownOutcomes,
     Proposer,
     TargetSource,
     WindowRun,
@@ -108,15 +115,15 @@ from .data import (
 from .loop import Done, RunOptions, Tick, Trainer, run
 from .run import Dist, RunPaths, check_same_run, check_state_format, check_state_inputs, cpu_state
 from .schedules import apply_schedule
-from .transitions import TransitionTable
+from .transitions import TransitionTable, known_terms, progress_windows
 from .windows import masked_window_starts, transitions
 
 __all__ = [
     "PRESETS", "TARGET_MODES", "BankTargets", "CriticData", "CriticTrainConfig", "FreshTargets",
     "HeldOut", "Proposer", "TargetSource", "bellman_targets", "build_heldout", "check_inputs",
     "diffusion_proposer", "draw_formulas", "heldout_agreement", "load_closure",
-    "load_critic_data", "make_source", "option_label_regions", "resolve_config",
-    "split_episodes", "target_bound",
+    "load_critic_data", "make_source", "option_label_regions", "proposal_known_terms",
+    "resolve_config", "split_episodes", "target_bound",
     "td_targets", "train", "with_task_reward",
 ]
 
@@ -163,6 +170,23 @@ def option_label_regions(data: LabelledData) -> dict[str, Any]:
         raise InputError("--option-labels: the env spec's regions do not reproduce "
                          "data/labels (labelled with other regions?)", path=where)
     return spec.to_dict()
+
+
+def proposal_known_terms(critic: TwinCritic, closure: Closure, gamma: float,
+                         true_terminal: bool) -> KnownOutcomes:
+    """The ``known`` of :func:`bellman_targets` for a ``known_reward`` critic: (r_Ψ, free)
+    (B, M) of proposal features (B, M, O) under φ_k rows (B,), from the labels of the
+    proposals' rows (``TwinCritic.option_truth``) progressed through the closure."""
+
+    def known(feats: torch.Tensor, next_pos: torch.Tensor
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        assign = closure.assignment_indices(critic.option_truth(feats).cpu().numpy())
+        tr = progress_windows(closure, next_pos.cpu().numpy()[:, None], assign, gamma)
+        r_np, free_np = known_terms(closure, tr.reward, tr.next_formula, true_terminal)
+        return (torch.as_tensor(r_np, device=feats.device),
+                torch.as_tensor(free_np, device=feats.device))
+
+    return known
 
 
 def draw_formulas(pool: np.ndarray, n: int, generator: torch.Generator, *,
@@ -266,7 +290,7 @@ class CriticTrainer(Trainer):
             self.normalizer = LimitsNormalizer.fit(self.traj)
         self.critic_cfg = config.critic_config(data.base.obs_dim, data.base.act_dim,
                                                self.horizon, self.closure.propositions,
-                                               self.regions)
+                                               self.regions, true_terminal=self.weight == 0)
         critic = TwinCritic(self.critic_cfg,
                             LimitsNormalizer.from_state(self.normalizer.to_state()))
         self.critic = self.module = critic.to(dd.device)
@@ -326,7 +350,9 @@ class CriticTrainer(Trainer):
                    + (" under true only" if config.task_reward_phase == "satisfied" else "")
                    + ", true open until the task is done" if weight > 0 else "")
                 + ("; target clipped to the reward's range" if self.bound is not None else "")
-                + ("; option labels as critic input" if self.regions is not None else ""))
+                + ("; option labels as critic input" if self.regions is not None else "")
+                + ("; option reward computed (Q = r + (1 - end) H)"
+                   if config.known_reward else ""))
         self.gamma_k = float(config.gamma) ** self.k
 
     def start(self, step: int) -> None:
@@ -365,8 +391,12 @@ class CriticTrainer(Trainer):
             self.target, sk, self.all_graphs, torch.as_tensor(nxt_np, device=dev), proposals,
             self.reward, self.done, gamma=config.gamma, k=k, noise_std=config.noise_std,
             noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings(),
-            bound=self.bound)
+            bound=self.bound,
+            known=self._known_proposals if self.critic_cfg.known_reward is not None else None)
         q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev))
+        if self.critic_cfg.known_reward is not None:
+            r_own, free_own = self._known_windows(which.cpu().numpy(), phi)
+            q1, q2 = with_known(q1, r_own, free_own), with_known(q2, r_own, free_own)
         loss = F.mse_loss(q1, self.y) + F.mse_loss(q2, self.y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -376,6 +406,24 @@ class CriticTrainer(Trainer):
             self._target_emb = None
         self.qd = q1.detach()
         return loss
+
+    # -- the known reward (models.critic, "Known reward") ----------------------------------------
+    def _true_terminal(self) -> bool:
+        assert self.critic_cfg.known_reward is not None
+        return bool(self.critic_cfg.known_reward["true_terminal"])
+
+    def _known_windows(self, which: np.ndarray, phi: np.ndarray
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(r_Ψ, free) of the batch's data windows under their formulas, from the table."""
+        r, nxt = self.table.ltl_lookup(which, phi)
+        r_np, free_np = known_terms(self.closure, r, nxt, self._true_terminal())
+        dev = self.dd.device
+        return torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
+
+    def _known_proposals(self, feats: torch.Tensor, next_pos: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        return proposal_known_terms(self.critic, self.closure, self.config.gamma,
+                                    self._true_terminal())(feats, next_pos)
 
     def fields(self, tick: Tick) -> dict[str, str]:
         qd = self.qd

@@ -67,6 +67,7 @@ __all__ = [
     "TransitionTable",
     "Transitions",
     "TASK_PHASES",
+    "known_terms",
     "monte_carlo_outcomes",
     "option_steps",
     "progress_windows",
@@ -172,6 +173,17 @@ def progress_windows(
                        steps=steps)
 
 
+def known_terms(closure: Closure, reward: np.ndarray, next_formula: np.ndarray,
+                true_terminal: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The computed part of a ``known_reward`` critic (``models.critic``, "Known reward") for
+    options with LTL reward ``reward`` ending at closure rows ``next_formula``: ``(r_Ψ, free)``
+    float32, ``free`` 0 where φ_k ends the episode (``false``, or ``true`` where
+    ``true_terminal``: an env without a task reward), else 1."""
+    nxt = np.asarray(next_formula)
+    end = (nxt == closure.false_index) | ((nxt == closure.true_index) & bool(true_terminal))
+    return np.asarray(reward, dtype=np.float32), (~end).astype(np.float32)
+
+
 def unique_sequences(window_assign: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Deduplicate the rows of (N, k) assignment sequences: returns ``(unique (U, k),
     inverse (N,) int32)``. Most windows of a dataset see the same few label patterns (none,
@@ -243,6 +255,14 @@ class TransitionTable:
                  if self.task is not None else 0)
         return int(self.sequence.nbytes + self.reward.nbytes + self.done.nbytes
                    + self.next_formula.nbytes + extra)
+
+    def ltl_lookup(self, windows: np.ndarray, formulas: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """``(LTL reward, next_formula)`` of window numbers and closure rows: the option's own
+        r_Ψ and φ_k, without the task reward (what a ``known_reward`` critic computes)."""
+        u = self.sequence[np.asarray(windows, dtype=np.int64)]
+        f = np.asarray(formulas, dtype=np.int64)
+        return self.reward[u, f], self.next_formula[u, f]
 
     def lookup(self, windows: np.ndarray, formulas: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

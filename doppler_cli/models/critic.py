@@ -54,6 +54,21 @@ critic), so the critic sees exactly what the sampler produces and the target smo
   target smoothing noise perturbs the trajectory part only.
 * **formula** ``φ``: the root embedding of its graph (32 dims).
 
+**Known reward** (``known_reward``, ``train-critic --known-reward``; off by default): the
+option's LTL reward is a known function of φ and the option's labels (the paper's
+r_Ψ(s, φ, o) = Σ_t γ^t r_t over the progression of φ along the labels of rows 1..k), so the
+critic computes it instead of learning it: ``Q(s, φ, o) = r_Ψ + (1 − end) · H(s, φ, o)``, where
+H is the network above and ``end`` is 1 when φ progressed along the option is ``false`` (or
+``true`` on an env without a task reward: the episode is over and nothing follows). Algorithm
+1's loss, targets and argmax are unchanged; only the function class of Q is: the part of Q that
+the labelling function determines is exact, and H learns what follows the option (γ^k V at s_k,
+and the task reward where there is one). Training computes r_Ψ of the data windows from the
+closure's table and of the target proposals from their labels
+(``learn.critic_targets.bellman_targets``); the planner's :func:`score` progresses any formula
+along each candidate's imagined labels (:func:`known_outcomes`). It needs ``option_labels``
+(the labeller) and the option's full rows (``option_dims`` unset), from which a proposal's
+labels are read back (:meth:`TwinCritic.option_truth`).
+
 The first layer is split into state / option / formula parts (the same function as one
 Linear on the concatenation, initialized like it), so scoring M options of one (s, φ)
 computes the state and formula parts once and broadcasts them.
@@ -96,12 +111,14 @@ __all__ = [
     "QNetwork",
     "TwinCritic",
     "critic_payload",
+    "known_outcomes",
     "label_features",
     "load_critic",
     "make_target",
     "polyak_update",
     "save_critic",
     "score",
+    "with_known",
 ]
 
 FORMAT = "doppler.critic/1"
@@ -127,6 +144,9 @@ class CriticConfig:
     # The region spec (RegionSpec.to_dict()) whose labels of the option's rows 1..k are
     # appended to its features (label_features); None: none (checkpoints of earlier runs).
     option_labels: dict[str, Any] | None = None
+    # ``{"gamma": γ, "true_terminal": bool}``: Q = r_Ψ + (1 − end) H with the LTL option
+    # reward computed (module docstring); None: Q is the network's output (earlier runs).
+    known_reward: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
@@ -154,6 +174,19 @@ class CriticConfig:
             if max(spec.position_dims) >= self.obs_dim and self.obs_dim != 2:
                 raise ValueError(f"option_labels' regions read obs dims "
                                  f"{list(spec.position_dims)}, the obs has {self.obs_dim}")
+        if self.known_reward is not None:
+            kr = dict(self.known_reward)
+            if set(kr) != {"gamma", "true_terminal"}:
+                raise ValueError(f"known_reward must have gamma and true_terminal, got "
+                                 f"{sorted(kr)}")
+            if not 0.0 < float(kr["gamma"]) <= 1.0:
+                raise ValueError(f"known_reward gamma must be in (0, 1], got {kr['gamma']}")
+            if self.option_labels is None or self.option_dims is not None:
+                raise ValueError("known_reward needs option_labels (the labeller) and the "
+                                 "option's full rows (no option_dims)")
+            object.__setattr__(self, "known_reward",
+                               {"gamma": float(kr["gamma"]),
+                                "true_terminal": bool(kr["true_terminal"])})
 
     @cached_property
     def region_spec(self) -> RegionSpec | None:
@@ -197,6 +230,8 @@ class CriticConfig:
             d["option_dims"] = list(self.option_dims)
         if self.option_labels is None:
             del d["option_labels"]  # checkpoints from before the field rebuild as they were
+        if self.known_reward is None:
+            del d["known_reward"]  # checkpoints from before the field rebuild as they were
         return d
 
     @classmethod
@@ -283,6 +318,18 @@ class TwinCritic(nn.Module):
         rows = self.unnormalize_obs(traj_n[..., 1:, cfg.act_dim:].detach())
         return torch.cat([feats, label_features(label_rows(cfg.region_spec, rows))], dim=-1)
 
+    def option_truth(self, feats: Tensor) -> Tensor:
+        """The labels (..., k, P) bool of the rows 1..k inside option features (..., O): the
+        rows read back from the features (``option_dims`` unset, so every obs dim is there) in
+        data units, labelled by ``option_labels``' regions, as :meth:`option_features` labels
+        them."""
+        cfg = self.config
+        if cfg.region_spec is None or cfg.option_dims is not None:
+            raise ValueError("option_truth needs option_labels and the option's full rows")
+        rows = feats[..., :cfg.k * cfg.obs_dim].detach()
+        rows = rows.reshape(*feats.shape[:-1], cfg.k, cfg.obs_dim)
+        return label_rows(cfg.region_spec, self.unnormalize_obs(rows))
+
     def unnormalize_obs(self, obs_n: Tensor) -> Tensor:
         """The critic's normalized obs (..., obs_dim) -> data units (the normalizer's
         inverse)."""
@@ -341,6 +388,48 @@ def label_features(truth: Tensor) -> Tensor:
     early = torch.arange(k, 0, -1, dtype=torch.float32, device=t.device) / k  # row j: (k-j+1)/k
     first = (t * early[:, None]).amax(dim=-2)
     return torch.cat([t.mean(dim=-2), first, t[..., -1, :]], dim=-1)
+
+
+# -- the known reward (``known_reward``) --------------------------------------------------------
+def with_known(h: Tensor, reward: Tensor, free: Tensor) -> Tensor:
+    """Q = r_Ψ + free · H: the network's output ``h`` completed by the computed option reward
+    and ``free`` = 1 − end (module docstring), all broadcastable."""
+    return reward + free * h
+
+
+def known_outcomes(config: CriticConfig, formulas: Sequence[Formula], truth: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``(r_Ψ, free)`` float32 of options under their formulas, by LTL progression: ``truth``
+    (N, ..., k, P) bool labels of each option's rows 1..k, ``formulas`` N (one per leading
+    row, any formula over the critic's propositions); ``r_Ψ = Σ_t γ^t r_t``
+    (:func:`doppler_cli.ltl.option_reward`) and ``free`` 0 where φ progressed along the option
+    ends the episode (``false``, or ``true`` where ``true_terminal``), else 1."""
+    from doppler_cli.ltl import FALSE, TRUE, option_reward
+
+    kr = config.known_reward
+    if kr is None:
+        raise ValueError("the critic has no known_reward")
+    gamma, true_end = float(kr["gamma"]), bool(kr["true_terminal"])
+    props = np.asarray(config.propositions)
+    t = np.asarray(truth, dtype=bool)
+    if t.ndim < 3 or len(formulas) != t.shape[0] or t.shape[-1] != len(props):
+        raise ValueError(f"truth must be (N={len(formulas)}, ..., k, {len(props)}), got "
+                         f"{t.shape}")
+    lead = t.shape[:-2]
+    flat = t.reshape(t.shape[0], -1, *t.shape[-2:])
+    reward = np.zeros(flat.shape[:2], dtype=np.float32)
+    free = np.ones(flat.shape[:2], dtype=np.float32)
+    memo: dict[tuple[Formula, bytes], tuple[float, float]] = {}
+    for i, phi in enumerate(formulas):
+        for j in range(flat.shape[1]):
+            rows = flat[i, j]
+            key = (phi, np.packbits(rows).tobytes())
+            if key not in memo:
+                r, _, last = option_reward(phi, [props[row].tolist() for row in rows], gamma)
+                end = last is FALSE or (last is TRUE and true_end)
+                memo[key] = (r, 0.0 if end else 1.0)
+            reward[i, j], free[i, j] = memo[key]
+    return reward.reshape(lead), free.reshape(lead)
 
 
 def make_target(critic: TwinCritic) -> TwinCritic:
@@ -417,10 +506,17 @@ def score(
         else:
             f1 = e1[pos]
         q1 = critic.q1.value(s, feats, f1)
+        if critic.config.known_reward is not None:
+            r_np, free_np = known_outcomes(critic.config, items,
+                                           critic.option_truth(feats).cpu().numpy())
+            reward, free = torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
+            q1 = with_known(q1, reward, free)
         if which == "q1":
             return q1
         assert e2 is not None
         q2 = critic.q2.value(s, feats, e2[pos][:, None, :] if multi else e2[pos])
+        if critic.config.known_reward is not None:
+            q2 = with_known(q2, reward, free)
         return torch.minimum(q1, q2) if which == "min" else 0.5 * (q1 + q2)
     finally:
         critic.train(was_training)

@@ -74,10 +74,11 @@ def sampling_steps_setting(k: int | None, models: Models, *,
 
 def critic_variant_settings(models: Models) -> dict[str, Any]:
     """The settings entries that name a critic trained with a non-default option
-    (``train-critic --option-labels`` and ``--clip-target``), so a report never pools its
-    episodes with those of the default critic: ``critic_inputs: labels`` when the critic
-    reads the options' labels, ``critic_target: clipped`` when its Bellman targets were
-    clipped; ``{}`` for a default critic or a method without one (records as before)."""
+    (``train-critic --option-labels``, ``--clip-target`` and ``--known-reward``), so a report
+    never pools its episodes with those of the default critic: ``critic_inputs: labels`` when
+    the critic reads the options' labels, ``critic_target: clipped`` when its Bellman targets
+    were clipped, ``critic_reward: known`` when its option reward is computed; ``{}`` for a
+    default critic or a method without one (records as before)."""
     if "critic" not in models:
         return {}
     critic = models["critic"]
@@ -86,6 +87,8 @@ def critic_variant_settings(models: Models) -> dict[str, Any]:
         out["critic_inputs"] = "labels"
     if critic.training.get("target_clip") is not None:
         out["critic_target"] = "clipped"
+    if critic.config.known_reward is not None:
+        out["critic_reward"] = "known"
     return out
 
 

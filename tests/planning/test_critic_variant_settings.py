@@ -9,8 +9,9 @@ from doppler_cli.evaluation.metrics import method_label, paper_comparable
 from doppler_cli.planning.plan_stage import critic_variant_settings, option_model_variant_settings
 
 
-def _critic(option_labels=None, training=None):
-    return SimpleNamespace(config=SimpleNamespace(option_labels=option_labels),
+def _critic(option_labels=None, training=None, known_reward=None):
+    return SimpleNamespace(config=SimpleNamespace(option_labels=option_labels,
+                                                  known_reward=known_reward),
                            training=training or {})
 
 
@@ -22,6 +23,16 @@ def test_a_default_critic_adds_nothing():
 def test_the_variants_are_named():
     got = critic_variant_settings({"critic": _critic({"regions": []}, {"target_clip": [-1, 1]})})
     assert got == {"critic_inputs": "labels", "critic_target": "clipped"}
+
+
+def test_a_critic_with_a_known_reward_is_named_and_stays_the_papers_method():
+    critic = _critic({"regions": []}, known_reward={"gamma": 0.997, "true_terminal": True})
+    settings = {"m": 4, "zeta": 1.0, **critic_variant_settings({"critic": critic})}
+    assert settings["critic_reward"] == "known"
+    assert method_label("doppler", settings) == \
+        "doppler (critic_inputs=labels, critic_reward=known)"
+    # Algorithm 1's loss and argmax on another function class of Q: beside the paper's figure
+    assert paper_comparable("doppler", settings)
 
 
 def _option_model(inpaint):

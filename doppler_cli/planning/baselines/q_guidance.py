@@ -76,6 +76,9 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
         state = critic.normalize_obs(start.to(dev, torch.float32))[:, None, :]
 
     def guide(x0_hat: torch.Tensor, i: int) -> torch.Tensor:
+        # The network's output: with a known reward (models.critic) Q = r_Ψ + (1 - end) H,
+        # whose computed part is piecewise constant in the rows and gives no gradient; the
+        # final ranking (score) includes it.
         traj = critic.normalizer.normalize(model.unnormalize(x0_hat))
         return critic.q1.value(state, critic.option_features(traj), emb)
 
