@@ -47,10 +47,15 @@ declare -gA REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
 # At small / paper the critic also reads the option's region labels beside its rows
 # (--option-labels, as Maze2d's and the quadruped's; Algorithm 1 unchanged, the report labels
 # its rows critic_inputs=labels), chosen on validation episodes under argmax Q1
-# (docs/experiments/validation.md, "PushT: the critic under Algorithm 1 at 300 steps").
+# (docs/experiments/validation.md, "PushT: the critic under Algorithm 1 at 300 steps"), and
+# computes the option's LTL reward from those labels instead of learning it (--known-reward:
+# Q = r + (1 - end) H, the loss and argmax Algorithm 1's; label critic_reward=known), chosen on
+# validation episodes among the critic settings tried there (validation.md, "PushT: the
+# critic's settings on validation").
 PUSHT_CRITIC="--task-reward-phase satisfied --true-share 0.25 --task-reward-weight 2.0"
-declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC" [small]="$PUSHT_CRITIC --option-labels"
-                          [paper]="$PUSHT_CRITIC --option-labels")
+declare -gA CRITIC_FLAGS=([tiny]="$PUSHT_CRITIC"
+                          [small]="$PUSHT_CRITIC --option-labels --known-reward"
+                          [paper]="$PUSHT_CRITIC --option-labels --known-reward")
 # small / paper plan with PushT's own step budget (PushTEnv.step_budget: the env's 300 steps,
 # Diffusion Policy's limit and the protocol's); the variant +long plans 600 (its own row).
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")

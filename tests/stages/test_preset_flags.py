@@ -259,3 +259,12 @@ def test_the_quadruped_critic_reads_option_labels_at_the_small_preset(tmp_path, 
                         "--env", room, "--out", tmp_path / "out")
     (critic,) = commands(log, "train-critic")
     assert "--option-labels" in critic and last_value(critic, "--steps") == steps
+
+
+@pytest.mark.parametrize("preset", ["small", "paper"])
+def test_the_pusht_critic_reads_labels_and_computes_its_reward(tmp_path, preset):
+    trainings = dry_run_trainings(tmp_path, "pusht.sh", "--preset", preset, "--methods",
+                                  "doppler")
+    critic = trainings["critic.pt"]
+    assert "--option-labels" in critic and "--known-reward" in critic
+    assert last_value(critic, "--task-reward-weight") == "2.0"
