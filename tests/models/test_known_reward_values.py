@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_critic_label_features import PROPS, REGIONS
 
 from doppler_cli.ltl import parse
 from doppler_cli.models.critic import (
@@ -22,11 +23,6 @@ from doppler_cli.models.critic import (
 )
 from doppler_cli.models.normalizer import LimitsNormalizer
 
-PROPS = ("p0", "p1")
-# p0 a box around the origin, p1 a circle at (2, 0); obs = (x, y, vx, vy), actions 2-D
-REGIONS = {"propositions": ["p0", "p1"], "position_dims": [0, 1], "regions": [
-    {"name": "p0", "kind": "box", "center": [0.0, 0.0], "half": [0.5, 0.5]},
-    {"name": "p1", "kind": "circle", "center": [2.0, 0.0], "radius": 0.5}]}
 GAMMA = 0.9
 
 
