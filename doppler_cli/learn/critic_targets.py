@@ -113,7 +113,8 @@ def bellman_targets(
         r_p, free_p = known(proposals, next_pos)
         q_all = with_known(q_all, r_p, free_p)
     best = q_all.argmax(dim=1)
-    chosen = proposals[torch.arange(proposals.shape[0], device=proposals.device), best]
+    batch_rows = torch.arange(proposals.shape[0], device=proposals.device)
+    chosen = proposals[batch_rows, best]
     if noise_std > 0:
         # The smoothing perturbs the option's rows; its label features (``--option-labels``,
         # the last ``label_dim`` features) stay the labels of the proposal as sampled.
@@ -129,8 +130,7 @@ def bellman_targets(
     q1n = target.q1.value(next_state, chosen, f1)
     q2n = target.q2.value(next_state, chosen, f2)
     if known is not None:
-        rows = torch.arange(proposals.shape[0], device=proposals.device)
-        r_b, free_b = r_p[rows, best], free_p[rows, best]
+        r_b, free_b = r_p[batch_rows, best], free_p[batch_rows, best]
         q1n, q2n = with_known(q1n, r_b, free_b), with_known(q2n, r_b, free_b)
     return td_targets(reward, done, q1n, q2n, gamma, k, bound), best
 

@@ -354,6 +354,10 @@ class CriticTrainer(Trainer):
                 + ("; option reward computed (Q = r + (1 - end) H)"
                    if config.known_reward else ""))
         self.gamma_k = float(config.gamma) ** self.k
+        known = self.critic_cfg.known_reward
+        # The targets' computed part (bellman_targets' known), built once for the run.
+        self.known_proposals = (None if known is None else proposal_known_terms(
+            self.critic, closure, config.gamma, known["true_terminal"]))
 
     def start(self, step: int) -> None:
         self.source.setup(self.run, self.seed, self.dd.rank, step)  # the bank's first fill
@@ -391,8 +395,7 @@ class CriticTrainer(Trainer):
             self.target, sk, self.all_graphs, torch.as_tensor(nxt_np, device=dev), proposals,
             self.reward, self.done, gamma=config.gamma, k=k, noise_std=config.noise_std,
             noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings(),
-            bound=self.bound,
-            known=self._known_proposals if self.critic_cfg.known_reward is not None else None)
+            bound=self.bound, known=self.known_proposals)
         q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev))
         if self.critic_cfg.known_reward is not None:
             r_own, free_own = self._known_windows(which.cpu().numpy(), phi)
@@ -408,22 +411,15 @@ class CriticTrainer(Trainer):
         return loss
 
     # -- the known reward (models.critic, "Known reward") ----------------------------------------
-    def _true_terminal(self) -> bool:
-        assert self.critic_cfg.known_reward is not None
-        return bool(self.critic_cfg.known_reward["true_terminal"])
-
     def _known_windows(self, which: np.ndarray, phi: np.ndarray
                        ) -> tuple[torch.Tensor, torch.Tensor]:
         """(r_Ψ, free) of the batch's data windows under their formulas, from the table."""
+        assert self.critic_cfg.known_reward is not None
         r, nxt = self.table.ltl_lookup(which, phi)
-        r_np, free_np = known_terms(self.closure, r, nxt, self._true_terminal())
+        r_np, free_np = known_terms(self.closure, r, nxt,
+                                    self.critic_cfg.known_reward["true_terminal"])
         dev = self.dd.device
         return torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
-
-    def _known_proposals(self, feats: torch.Tensor, next_pos: torch.Tensor
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
-        return proposal_known_terms(self.critic, self.closure, self.config.gamma,
-                                    self._true_terminal())(feats, next_pos)
 
     def fields(self, tick: Tick) -> dict[str, str]:
         qd = self.qd

@@ -328,7 +328,13 @@ class TwinCritic(nn.Module):
             raise ValueError("option_truth needs option_labels and the option's full rows")
         rows = feats[..., :cfg.k * cfg.obs_dim].detach()
         rows = rows.reshape(*feats.shape[:-1], cfg.k, cfg.obs_dim)
-        return label_rows(cfg.region_spec, self.unnormalize_obs(rows))
+        # Only the position dims are labelled: map just those back to data units (the same
+        # elementwise arithmetic as unnormalize_obs), then label them as 2-D rows.
+        dims = list(cfg.region_spec.position_dims) if cfg.obs_dim != 2 else [0, 1]
+        a = cfg.act_dim
+        lo = self.normalizer.mins[a:][dims]
+        hi = self.normalizer.maxs[a:][dims]
+        return label_rows(cfg.region_spec, (rows[..., dims] + 1.0) * 0.5 * (hi - lo) + lo)
 
     def unnormalize_obs(self, obs_n: Tensor) -> Tensor:
         """The critic's normalized obs (..., obs_dim) -> data units (the normalizer's
@@ -366,15 +372,18 @@ def label_rows(spec: RegionSpec, obs: Tensor) -> Tensor:
     positions)."""
     xy = obs if obs.shape[-1] == 2 else obs[..., list(spec.position_dims)]
     xy = xy.to(torch.float64)
+    # Per axis, not a reduction over the last dim of 2 (several times slower in torch; a
+    # two-term sum is the same float either way).
+    x, y = xy[..., 0], xy[..., 1]
     out = []
     for r in spec.regions:
-        d = xy - torch.as_tensor(r.center, dtype=torch.float64, device=xy.device)
+        dx, dy = x - float(r.center[0]), y - float(r.center[1])
         if r.kind == "box":
             assert r.half is not None
-            out.append((d[..., 0].abs() <= r.half[0]) & (d[..., 1].abs() <= r.half[1]))
+            out.append((dx.abs() <= r.half[0]) & (dy.abs() <= r.half[1]))
         else:
             assert r.radius is not None
-            out.append((d * d).sum(-1) <= r.radius ** 2)
+            out.append(dx * dx + dy * dy <= r.radius ** 2)
     return torch.stack(out, dim=-1)
 
 
