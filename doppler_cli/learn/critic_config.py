@@ -127,6 +127,15 @@ class CriticTrainConfig:
         "Algorithm 1's. Needs --option-labels (the labeller) and every obs dim of the option "
         "(no --option-dims). Recorded in the critic, so the planner scores its candidates the "
         "same way. Default: off (Q is the network's output).", kind="flag", default=False)
+    # H also reads φ_k's embedding, φ progressed along the option (models.critic, "The formula
+    # the option leaves"); needs known_reward, whose progression gives φ_k.
+    next_formula: bool = setting(
+        "With --known-reward, give H the formula the option leaves as well: the embedding of "
+        "φ_k, φ progressed along the labels of the option's rows 1..k, through its own "
+        "first-layer weights (what follows an option is the value of s_k under φ_k). The loss "
+        "and the targets are Algorithm 1's. Recorded in the critic, so the planner progresses "
+        "each candidate's formula the same way. Default: off (H reads φ only).", kind="flag",
+        default=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -143,6 +152,8 @@ class CriticTrainConfig:
             del d["option_labels"]  # absent by default: configs of earlier runs stay
         if not self.known_reward:
             del d["known_reward"]  # absent by default: configs of earlier runs stay
+        if not self.next_formula:
+            del d["next_formula"]  # absent by default: configs of earlier runs stay
         return d
 
     def critic_config(self, obs_dim: int, act_dim: int, horizon: int,
@@ -165,7 +176,8 @@ class CriticTrainConfig:
                             option_actions=self.option_actions,
                             shared_encoder=self.shared_encoder, option_dims=self.option_dims,
                             option_labels=dict(regions) if self.option_labels and regions
-                            is not None else None, known_reward=known)
+                            is not None else None, known_reward=known,
+                            next_formula=self.next_formula)
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -225,4 +237,7 @@ def resolve_config(preset: str, overrides: Mapping[str, Any] | None = None
     if cfg.known_reward and (not cfg.option_labels or cfg.option_dims is not None):
         raise InputError("--known-reward needs --option-labels (the labeller of the "
                          "option's rows) and every obs dim of the option (no --option-dims)")
+    if cfg.next_formula and not cfg.known_reward:
+        raise InputError("--next-formula needs --known-reward (its progression of the "
+                         "option's labels gives the formula the option leaves)")
     return cfg

@@ -40,6 +40,8 @@ class HeldOut:
     in_window: np.ndarray
     # A ``known_reward`` critic's computed part (r_Ψ, free) of each pair (None without one).
     known: tuple[Tensor, Tensor] | None = None
+    # The closure row each pair's option leaves φ at (what a ``next_formula`` H reads).
+    after: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.outcome)
@@ -72,7 +74,7 @@ def build_heldout(closure: Closure, assign: np.ndarray, episode_ends: np.ndarray
                  torch.as_tensor(free_np, device=win.device))
     return HeldOut(states=win[:, 0, critic.config.act_dim:], options=critic.option_features(win),
                    formulas=f, outcome=np.sign(mc.reward[keep]).astype(np.int8),
-                   in_window=own.done, known=known)
+                   in_window=own.done, known=known, after=own.next_formula)
 
 
 @torch.no_grad()
@@ -80,9 +82,14 @@ def heldout_agreement(critic: TwinCritic, graphs: FormulaGraphs, held: HeldOut
                       ) -> dict[str, Any]:
     """Share of held-out pairs where sign(Q1) equals the Monte-Carlo outcome: overall, for
     pairs decided inside the option window, and for pairs decided later (positive/negative)."""
-    pos = torch.as_tensor(held.formulas, dtype=torch.long, device=held.states.device)
-    emb = critic.embed1(graphs.all())[pos]
-    q1 = critic.q1.value(held.states, held.options, emb)
+    dev = held.states.device
+    pos = torch.as_tensor(held.formulas, dtype=torch.long, device=dev)
+    all_emb = critic.embed1(graphs.all())
+    after = None
+    if critic.config.next_formula:
+        assert held.after is not None
+        after = all_emb[torch.as_tensor(held.after, dtype=torch.long, device=dev)]
+    q1 = critic.q1.value(held.states, held.options, all_emb[pos], after)
     if held.known is not None:
         q1 = with_known(q1, *held.known)
     q1 = q1.cpu().numpy()

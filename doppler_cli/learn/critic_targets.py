@@ -45,9 +45,10 @@ __all__ = [
 # Proposer: (start obs (B, obs_dim) data units, m, generator on the model's device) ->
 # (B, m, H, D) normalized option trajectories.
 Proposer = Callable[[Tensor, int, torch.Generator], Tensor]
-# KnownOutcomes: (proposal features (B, M, O), φ_k closure rows (B,)) -> (r_Ψ, free) (B, M),
-# the computed part of a ``known_reward`` critic's target values (``learn.train_critic``).
-KnownOutcomes = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+# KnownOutcomes: (proposal features (B, M, O), φ_k closure rows (B,)) -> (r_Ψ, free, the
+# closure rows each proposal leaves φ_k at) (B, M): the computed part of a ``known_reward``
+# critic's target values (``learn.train_critic``), and what a ``next_formula`` H reads.
+KnownOutcomes = Callable[[Tensor, Tensor], tuple[Tensor, Tensor, Tensor]]
 TAG_BANK = 1  # the key of bank fills' generators (seed, rank, TAG_BANK, fill)
 
 
@@ -105,12 +106,17 @@ def bellman_targets(
     when the caller already holds it (the target networks change only at a Polyak update);
     ``bound``: clip ``y`` to [−bound, bound] (:func:`td_targets`); ``known`` (a critic with
     ``known_reward``): the proposals' ``(r_Ψ, free)`` (B, M) under φ_k, so each target value is
-    ``r_Ψ + free · H'`` (``models.critic.with_known``) of the proposal as sampled."""
+    ``r_Ψ + free · H'`` (``models.critic.with_known``) of the proposal as sampled, H' reading
+    the formula each proposal leaves where the critic has ``next_formula``."""
     e1, e2 = target.embed(graph) if embeddings is None else embeddings
     f1, f2 = e1[next_pos], e2[next_pos]
-    q_all = target.q1.value(next_state[:, None, :], proposals, f1[:, None, :])
+    after = None  # closure rows the proposals leave φ_k at (B, M), for a next_formula H'
     if known is not None:
-        r_p, free_p = known(proposals, next_pos)
+        r_p, free_p, after = known(proposals, next_pos)
+    nf = target.config.next_formula
+    q_all = target.q1.value(next_state[:, None, :], proposals, f1[:, None, :],
+                            e1[after] if nf else None)
+    if known is not None:
         q_all = with_known(q_all, r_p, free_p)
     best = q_all.argmax(dim=1)
     batch_rows = torch.arange(proposals.shape[0], device=proposals.device)
@@ -127,8 +133,9 @@ def bellman_targets(
             noise = torch.randn(rows.shape, generator=generator).to(chosen.device) * noise_std
             rows = (rows + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
             chosen = torch.cat([rows, labels], dim=-1)
-    q1n = target.q1.value(next_state, chosen, f1)
-    q2n = target.q2.value(next_state, chosen, f2)
+    after_b = after[batch_rows, best] if nf else None
+    q1n = target.q1.value(next_state, chosen, f1, e1[after_b] if nf else None)
+    q2n = target.q2.value(next_state, chosen, f2, e2[after_b] if nf else None)
     if known is not None:
         r_b, free_b = r_p[batch_rows, best], free_p[batch_rows, best]
         q1n, q2n = with_known(q1n, r_b, free_b), with_known(q2n, r_b, free_b)

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from doppler_cli.ltl import Closure, Formula, formula_depth, parse, progress
-from doppler_cli.models.critic import TwinCritic, known_outcomes, with_known
+from doppler_cli.models.critic import TwinCritic, known_progressions, with_known
 from doppler_cli.models.diffusion import OptionDiffusion
 from doppler_cli.models.rgcn import FormulaGraphs
 from doppler_cli.models.sampling import sample_iid
@@ -122,17 +122,24 @@ def critic_map(
         feats.append(critic.option_features(traj.to(dev)))
     options = torch.cat(feats)
     state = critic.normalize_obs(start_t)
-    emb = critic.embed1(FormulaGraphs(list(formulas), critic.config.propositions,
-                                          device=dev).all())
     panels = []
     truth = (critic.option_truth(options).cpu().numpy()
              if critic.config.known_reward is not None else None)
-    for j, phi in enumerate(formulas):
-        q = critic.q1.value(state[:, None, :], options, emb[j][None, None, :])
+    for phi in formulas:
+        known = after = None
         if truth is not None:  # Q = r_Ψ + (1 − end) H (models.critic, "Known reward")
-            r_np, free_np = known_outcomes(critic.config, [phi] * len(pts), truth)
-            q = with_known(q, torch.as_tensor(r_np, device=dev),
-                           torch.as_tensor(free_np, device=dev))
+            known = known_progressions(critic.config, [phi] * len(pts), truth)
+        number = {phi: 0}
+        if known is not None and critic.config.next_formula:  # φ_k's embeddings too
+            after = [number.setdefault(f, len(number)) for f in known[2].reshape(-1)]
+        emb = critic.embed1(FormulaGraphs(list(number), critic.config.propositions,
+                                          device=dev).all())
+        nxt = (None if after is None else
+               emb[torch.as_tensor(after, device=dev)].view(*known[2].shape, -1))
+        q = critic.q1.value(state[:, None, :], options, emb[0][None, None, :], nxt)
+        if known is not None:
+            q = with_known(q, torch.as_tensor(known[0], device=dev),
+                           torch.as_tensor(known[1], device=dev))
         best = q.max(dim=1).values.cpu().numpy()
         plain = draw_schematic(sch, size=size)
         titled = draw_schematic(sch, size=size,

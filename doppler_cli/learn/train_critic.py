@@ -174,17 +174,19 @@ def option_label_regions(data: LabelledData) -> dict[str, Any]:
 
 def proposal_known_terms(critic: TwinCritic, closure: Closure, gamma: float,
                          true_terminal: bool) -> KnownOutcomes:
-    """The ``known`` of :func:`bellman_targets` for a ``known_reward`` critic: (r_Ψ, free)
-    (B, M) of proposal features (B, M, O) under φ_k rows (B,), from the labels of the
-    proposals' rows (``TwinCritic.option_truth``) progressed through the closure."""
+    """The ``known`` of :func:`bellman_targets` for a ``known_reward`` critic: (r_Ψ, free,
+    the closure row each proposal leaves) (B, M) of proposal features (B, M, O) under φ_k
+    rows (B,), from the labels of the proposals' rows (``TwinCritic.option_truth``)
+    progressed through the closure."""
 
     def known(feats: torch.Tensor, next_pos: torch.Tensor
-              ) -> tuple[torch.Tensor, torch.Tensor]:
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         assign = closure.assignment_indices(critic.option_truth(feats).cpu().numpy())
         tr = progress_windows(closure, next_pos.cpu().numpy()[:, None], assign, gamma)
         r_np, free_np = known_terms(closure, tr.reward, tr.next_formula, true_terminal)
         return (torch.as_tensor(r_np, device=feats.device),
-                torch.as_tensor(free_np, device=feats.device))
+                torch.as_tensor(free_np, device=feats.device),
+                torch.as_tensor(tr.next_formula, dtype=torch.long, device=feats.device))
 
     return known
 
@@ -396,9 +398,13 @@ class CriticTrainer(Trainer):
             self.reward, self.done, gamma=config.gamma, k=k, noise_std=config.noise_std,
             noise_clip=config.noise_clip, generator=gen, embeddings=self.target_embeddings(),
             bound=self.bound, known=self.known_proposals)
-        q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev))
+        known = None
         if self.critic_cfg.known_reward is not None:
-            r_own, free_own = self._known_windows(which.cpu().numpy(), phi)
+            known = self._known_windows(which.cpu().numpy(), phi)
+        after = known[2] if known is not None and self.critic_cfg.next_formula else None
+        q1, q2 = self.net(s0, option, self.all_graphs, torch.as_tensor(phi, device=dev), after)
+        if known is not None:
+            r_own, free_own, _ = known
             q1, q2 = with_known(q1, r_own, free_own), with_known(q2, r_own, free_own)
         loss = F.mse_loss(q1, self.y) + F.mse_loss(q2, self.y)
         self.optimizer.zero_grad(set_to_none=True)
@@ -412,14 +418,16 @@ class CriticTrainer(Trainer):
 
     # -- the known reward (models.critic, "Known reward") ----------------------------------------
     def _known_windows(self, which: np.ndarray, phi: np.ndarray
-                       ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(r_Ψ, free) of the batch's data windows under their formulas, from the table."""
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(r_Ψ, free, φ_k's closure row) of the batch's data windows under their formulas,
+        from the table."""
         assert self.critic_cfg.known_reward is not None
         r, nxt = self.table.ltl_lookup(which, phi)
         r_np, free_np = known_terms(self.closure, r, nxt,
                                     self.critic_cfg.known_reward["true_terminal"])
         dev = self.dd.device
-        return torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
+        return (torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev),
+                torch.as_tensor(nxt, dtype=torch.long, device=dev))
 
     def fields(self, tick: Tick) -> dict[str, str]:
         qd = self.qd

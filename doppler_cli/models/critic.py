@@ -69,6 +69,17 @@ along each candidate's imagined labels (:func:`known_outcomes`). It needs ``opti
 (the labeller) and the option's full rows (``option_dims`` unset), from which a proposal's
 labels are read back (:meth:`TwinCritic.option_truth`).
 
+**The formula the option leaves** (``next_formula``, ``train-critic --next-formula``; off by
+default; needs ``known_reward``): H also reads the embedding of φ_k, φ progressed along the
+option's labels, through its own first-layer part. What follows an option is γ^k V(s_k, φ_k):
+H otherwise has to infer from (φ, the labels) which formula the option leaves, which the
+progression already knows, and an option that reaches a formula's intermediate region earns
+no reward, so only H can tell it from one that reaches nothing. φ_k is the progression
+``known_reward`` computes in every path (the table's next formula for the data windows, the
+closure's progression of the target proposals' labels, :func:`known_progressions` at planning
+time); where the option ends the episode (φ_k false, or true where true ends it) H is
+multiplied by 0 and φ_k's embedding has no effect.
+
 The first layer is split into state / option / formula parts (the same function as one
 Linear on the concatenation, initialized like it), so scoring M options of one (s, φ)
 computes the state and formula parts once and broadcasts them.
@@ -112,6 +123,7 @@ __all__ = [
     "TwinCritic",
     "critic_payload",
     "known_outcomes",
+    "known_progressions",
     "label_features",
     "load_critic",
     "make_target",
@@ -147,6 +159,9 @@ class CriticConfig:
     # ``{"gamma": γ, "true_terminal": bool}``: Q = r_Ψ + (1 − end) H with the LTL option
     # reward computed (module docstring); None: Q is the network's output (earlier runs).
     known_reward: dict[str, Any] | None = None
+    # H also reads the embedding of φ_k, φ progressed along the option (module docstring);
+    # needs known_reward. False: checkpoints of earlier runs.
+    next_formula: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "propositions", tuple(str(p) for p in self.propositions))
@@ -187,6 +202,9 @@ class CriticConfig:
             object.__setattr__(self, "known_reward",
                                {"gamma": float(kr["gamma"]),
                                 "true_terminal": bool(kr["true_terminal"])})
+        object.__setattr__(self, "next_formula", bool(self.next_formula))
+        if self.next_formula and self.known_reward is None:
+            raise ValueError("next_formula needs known_reward (its progression gives φ_k)")
 
     @cached_property
     def region_spec(self) -> RegionSpec | None:
@@ -232,6 +250,8 @@ class CriticConfig:
             del d["option_labels"]  # checkpoints from before the field rebuild as they were
         if self.known_reward is None:
             del d["known_reward"]  # checkpoints from before the field rebuild as they were
+        if not self.next_formula:
+            del d["next_formula"]  # checkpoints from before the field rebuild as they were
         return d
 
     @classmethod
@@ -243,7 +263,8 @@ class CriticConfig:
 
 
 class QNetwork(nn.Module):
-    """One value head: the MLP over [state, option, formula embedding]."""
+    """One value head: the MLP over [state, option, formula embedding] (and the embedding of
+    φ_k with ``next_formula``)."""
 
     def __init__(self, config: CriticConfig) -> None:
         super().__init__()
@@ -251,10 +272,16 @@ class QNetwork(nn.Module):
         self.state_in = nn.Linear(config.state_dim, h[0])
         self.option_in = nn.Linear(config.option_dim, h[0], bias=False)
         self.formula_in = nn.Linear(config.gnn_hidden, h[0], bias=False)
+        self.next_in = (nn.Linear(config.gnn_hidden, h[0], bias=False)
+                        if config.next_formula else None)
         # Initialize the split layer like ONE Linear over the concatenated input would be.
+        parts = [self.state_in, self.option_in, self.formula_in]
         fan_in = config.state_dim + config.option_dim + config.gnn_hidden
+        if self.next_in is not None:
+            parts.append(self.next_in)
+            fan_in += config.gnn_hidden
         bound = 1.0 / math.sqrt(fan_in)
-        for lin in (self.state_in, self.option_in, self.formula_in):
+        for lin in parts:
             nn.init.uniform_(lin.weight, -bound, bound)
         nn.init.uniform_(self.state_in.bias, -bound, bound)
         layers: list[nn.Module] = []
@@ -263,10 +290,17 @@ class QNetwork(nn.Module):
         layers += [nn.ReLU(), nn.Linear(h[-1], 1)]
         self.trunk = nn.Sequential(*layers)
 
-    def value(self, state: Tensor, option: Tensor, formula_emb: Tensor) -> Tensor:
+    def value(self, state: Tensor, option: Tensor, formula_emb: Tensor,
+              next_emb: Tensor | None = None) -> Tensor:
         """Q for broadcastable ``state`` (..., S), ``option`` (..., O), ``formula_emb``
-        (..., E) -> (...). E.g. (B, 1, S), (B, M, O), (B, 1, E) -> (B, M)."""
+        (..., E) -> (...). E.g. (B, 1, S), (B, M, O), (B, 1, E) -> (B, M). ``next_emb``
+        (..., E): φ_k's embedding, required exactly when the config has ``next_formula``."""
         z = self.state_in(state) + self.option_in(option) + self.formula_in(formula_emb)
+        if (next_emb is None) != (self.next_in is None):
+            raise ValueError("next_emb (φ_k's embedding) is needed exactly when the critic "
+                             "has next_formula")
+        if self.next_in is not None:
+            z = z + self.next_in(next_emb)
         return self.trunk(z).squeeze(-1)
 
     forward = value
@@ -345,14 +379,18 @@ class TwinCritic(nn.Module):
 
     # -- values -------------------------------------------------------------------------------
     def forward(self, state: Tensor, option: Tensor, graph: GraphTensors,
-                formula_pos: Tensor) -> tuple[Tensor, Tensor]:
+                formula_pos: Tensor, next_pos: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """(Q1, Q2) of normalized states (B, S), option features (B, O), formulas as a graph
-        batch with each row's graph number ``formula_pos`` (B,)."""
+        batch with each row's graph number ``formula_pos`` (B,) (and φ_k's, ``next_pos``,
+        with ``next_formula``)."""
         e1, e2 = self.embed(graph)
         # e[formula_pos] as index_select: rows repeat, and its backward (index_add_) sums
         # them in row order at any thread count (advanced indexing's sums in thread order).
-        return (self.q1.value(state, option, e1.index_select(0, formula_pos)),
-                self.q2.value(state, option, e2.index_select(0, formula_pos)))
+        n1 = n2 = None
+        if next_pos is not None:
+            n1, n2 = e1.index_select(0, next_pos), e2.index_select(0, next_pos)
+        return (self.q1.value(state, option, e1.index_select(0, formula_pos), n1),
+                self.q2.value(state, option, e2.index_select(0, formula_pos), n2))
 
     def embed(self, graph: GraphTensors) -> tuple[Tensor, Tensor]:
         """Formula embeddings (G, E) for Q1 and Q2 (the same tensor when shared)."""
@@ -413,6 +451,14 @@ def known_outcomes(config: CriticConfig, formulas: Sequence[Formula], truth: np.
     row, any formula over the critic's propositions); ``r_Ψ = Σ_t γ^t r_t``
     (:func:`doppler_cli.ltl.option_reward`) and ``free`` 0 where φ progressed along the option
     ends the episode (``false``, or ``true`` where ``true_terminal``), else 1."""
+    reward, free, _ = known_progressions(config, formulas, truth)
+    return reward, free
+
+
+def known_progressions(config: CriticConfig, formulas: Sequence[Formula], truth: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`known_outcomes` and φ_k: ``(r_Ψ, free, φ_k)``, φ_k an object array of the
+    formulas φ progressed along each option (shaped like ``r_Ψ``)."""
     from doppler_cli.ltl import FALSE, TRUE, option_reward
 
     kr = config.known_reward
@@ -428,7 +474,8 @@ def known_outcomes(config: CriticConfig, formulas: Sequence[Formula], truth: np.
     flat = t.reshape(t.shape[0], -1, *t.shape[-2:])
     reward = np.zeros(flat.shape[:2], dtype=np.float32)
     free = np.ones(flat.shape[:2], dtype=np.float32)
-    memo: dict[tuple[Formula, bytes], tuple[float, float]] = {}
+    nxt = np.empty(flat.shape[:2], dtype=object)
+    memo: dict[tuple[Formula, bytes], tuple[float, float, Formula]] = {}
     for i, phi in enumerate(formulas):
         for j in range(flat.shape[1]):
             rows = flat[i, j]
@@ -436,9 +483,9 @@ def known_outcomes(config: CriticConfig, formulas: Sequence[Formula], truth: np.
             if key not in memo:
                 r, _, last = option_reward(phi, [props[row].tolist() for row in rows], gamma)
                 end = last is FALSE or (last is TRUE and true_end)
-                memo[key] = (r, 0.0 if end else 1.0)
-            reward[i, j], free[i, j] = memo[key]
-    return reward.reshape(lead), free.reshape(lead)
+                memo[key] = (r, 0.0 if end else 1.0, last)
+            reward[i, j], free[i, j], nxt[i, j] = memo[key]
+    return reward.reshape(lead), free.reshape(lead), nxt.reshape(lead)
 
 
 def make_target(critic: TwinCritic) -> TwinCritic:
@@ -501,8 +548,19 @@ def score(
         items = [parse(f, props) for f in formulas]
         if len(items) != s.shape[0]:
             raise ValueError(f"got {len(items)} formulas for {s.shape[0]} states")
+    cfg = critic.config
+    nxt_f = None
+    if cfg.known_reward is not None:
+        r_np, free_np, nxt_f = known_progressions(cfg, items,
+                                                  critic.option_truth(feats).cpu().numpy())
+        reward, free = torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
     number: dict[Formula, int] = {}
     rows = [number.setdefault(f, len(number)) for f in items]  # each distinct formula once
+    nxt_pos = None
+    if cfg.next_formula:  # φ_k's embeddings come from the same graph batch
+        assert nxt_f is not None
+        nxt_rows = [number.setdefault(f, len(number)) for f in nxt_f.reshape(-1)]
+        nxt_pos = torch.as_tensor(nxt_rows, dtype=torch.long, device=dev).view(nxt_f.shape)
     distinct = list(number)
     pos = torch.as_tensor(rows, dtype=torch.long, device=dev)
     graph = FormulaGraphs(distinct, props, device=dev).all()
@@ -514,17 +572,15 @@ def score(
             s, f1 = s[:, None, :], e1[pos][:, None, :]
         else:
             f1 = e1[pos]
-        q1 = critic.q1.value(s, feats, f1)
-        if critic.config.known_reward is not None:
-            r_np, free_np = known_outcomes(critic.config, items,
-                                           critic.option_truth(feats).cpu().numpy())
-            reward, free = torch.as_tensor(r_np, device=dev), torch.as_tensor(free_np, device=dev)
+        q1 = critic.q1.value(s, feats, f1, None if nxt_pos is None else e1[nxt_pos])
+        if cfg.known_reward is not None:
             q1 = with_known(q1, reward, free)
         if which == "q1":
             return q1
         assert e2 is not None
-        q2 = critic.q2.value(s, feats, e2[pos][:, None, :] if multi else e2[pos])
-        if critic.config.known_reward is not None:
+        q2 = critic.q2.value(s, feats, e2[pos][:, None, :] if multi else e2[pos],
+                             None if nxt_pos is None else e2[nxt_pos])
+        if cfg.known_reward is not None:
             q2 = with_known(q2, reward, free)
         return torch.minimum(q1, q2) if which == "min" else 0.5 * (q1 + q2)
     finally:

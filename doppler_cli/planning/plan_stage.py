@@ -76,7 +76,8 @@ def critic_variant_settings(models: Models) -> dict[str, Any]:
     """The settings entries that name a critic trained with a non-default option
     (``train-critic --option-labels``, ``--clip-target`` and ``--known-reward``), so a report
     never pools its episodes with those of the default critic: ``critic_inputs: labels`` when
-    the critic reads the options' labels, ``critic_target: clipped`` when its Bellman targets
+    the critic reads the options' labels (``labels+next`` when H also reads the formula the
+    option leaves, ``--next-formula``), ``critic_target: clipped`` when its Bellman targets
     were clipped, ``critic_reward: known`` when its option reward is computed; ``{}`` for a
     default critic or a method without one (records as before)."""
     if "critic" not in models:
@@ -84,7 +85,7 @@ def critic_variant_settings(models: Models) -> dict[str, Any]:
     critic = models["critic"]
     out: dict[str, Any] = {}
     if critic.config.option_labels is not None:
-        out["critic_inputs"] = "labels"
+        out["critic_inputs"] = "labels+next" if critic.config.next_formula else "labels"
     if critic.training.get("target_clip") is not None:
         out["critic_target"] = "clipped"
     if critic.config.known_reward is not None:

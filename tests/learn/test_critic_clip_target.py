@@ -46,7 +46,7 @@ def test_bound_is_the_ltl_range_plus_the_task_weight():
 
 
 def test_bellman_targets_pass_the_bound_on():
-    critic = _stub_critic(lambda s, o, e: o[..., 0], lambda s, o, e: o[..., 0])
+    critic = _stub_critic(lambda s, o, e, n=None: o[..., 0], lambda s, o, e, n=None: o[..., 0])
     props = torch.tensor([[[2.0], [0.5]], [[-4.0], [-5.0]]])
     graphs = FormulaGraphs(list(build_closure(["p0"], ["p0"]).formulas), ["p0"])
     args = (critic, torch.zeros(2, 1), graphs.all(), torch.zeros(2, dtype=torch.long), props,

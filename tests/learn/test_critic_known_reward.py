@@ -55,8 +55,8 @@ def test_targets_add_the_proposals_reward_where_the_episode_goes_on():
     terms = proposal_known_terms(target, closure, 0.5, True)
 
     def known(proposals, next_pos):
-        seen["r"], seen["free"] = terms(proposals, next_pos)
-        return seen["r"], seen["free"]
+        seen["r"], seen["free"], after = terms(proposals, next_pos)
+        return seen["r"], seen["free"], after
 
     y, best = bellman_targets(target, torch.zeros(1, 2), graph, torch.tensor([phi]), feats,
                               torch.tensor([0.1]), torch.tensor([False]), gamma=0.5, k=2,

@@ -48,7 +48,7 @@ def _stub_critic(q1_fn, q2_fn) -> TwinCritic:
 
 def test_bellman_target_picks_argmax_of_target_q1_and_takes_the_min():
     # Q1 scores an option by its first feature, Q2 by minus its second one.
-    critic = _stub_critic(lambda s, o, e: o[..., 0], lambda s, o, e: -o[..., 1])
+    critic = _stub_critic(lambda s, o, e, n=None: o[..., 0], lambda s, o, e, n=None: -o[..., 1])
     props = torch.tensor([[[0.1, 0.0], [0.9, 0.5], [0.3, -0.9]],
                           [[0.2, -0.5], [0.1, 0.0], [-0.4, 0.0]]])
     graphs = FormulaGraphs(list(build_closure(["p0"], ["p0"]).formulas), ["p0"])
@@ -64,11 +64,11 @@ def test_bellman_target_picks_argmax_of_target_q1_and_takes_the_min():
 def test_target_noise_is_clipped():
     seen = {}
 
-    def q1(s, o, e):
+    def q1(s, o, e, n=None):
         seen["o"] = o
         return o[..., 0]
 
-    critic = _stub_critic(q1, lambda s, o, e: o[..., 0])
+    critic = _stub_critic(q1, lambda s, o, e, n=None: o[..., 0])
     props = torch.zeros(64, 1, 2)
     graphs = FormulaGraphs(list(build_closure(["p0"], ["p0"]).formulas), ["p0"])
     bellman_targets(critic, torch.zeros(64, 1), graphs.all(), torch.zeros(64, dtype=torch.long),

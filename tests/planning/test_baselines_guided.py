@@ -160,7 +160,7 @@ def test_q_guidance_gradient_raises_q_on_a_stub_critic(tiny):
     critic = models["critic"].critic
     k, obs_dim = critic.config.k, critic.config.obs_dim
 
-    def stub_q(state, option, emb):  # option features: obs of steps 1..k flattened
+    def stub_q(state, option, emb, nxt=None):  # option features: obs of steps 1..k flattened
         return option.reshape(*option.shape[:-1], k, obs_dim)[..., 0].mean(dim=-1) \
             + 0.0 * state.sum(-1) + 0.0 * emb.sum(-1)
 

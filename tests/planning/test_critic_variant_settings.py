@@ -9,9 +9,10 @@ from doppler_cli.evaluation.metrics import method_label, paper_comparable
 from doppler_cli.planning.plan_stage import critic_variant_settings, option_model_variant_settings
 
 
-def _critic(option_labels=None, training=None, known_reward=None):
+def _critic(option_labels=None, training=None, known_reward=None, next_formula=False):
     return SimpleNamespace(config=SimpleNamespace(option_labels=option_labels,
-                                                  known_reward=known_reward),
+                                                  known_reward=known_reward,
+                                                  next_formula=next_formula),
                            training=training or {})
 
 
@@ -32,6 +33,16 @@ def test_a_critic_with_a_known_reward_is_named_and_stays_the_papers_method():
     assert method_label("doppler", settings) == \
         "doppler (critic_inputs=labels, critic_reward=known)"
     # Algorithm 1's loss and argmax on another function class of Q: beside the paper's figure
+    assert paper_comparable("doppler", settings)
+
+
+def test_a_critic_that_reads_the_formula_the_option_leaves_is_named_apart():
+    critic = _critic({"regions": []}, known_reward={"gamma": 0.997, "true_terminal": True},
+                     next_formula=True)
+    settings = {"m": 4, "zeta": 1.0, **critic_variant_settings({"critic": critic})}
+    assert settings["critic_inputs"] == "labels+next"
+    assert method_label("doppler", settings) == \
+        "doppler (critic_inputs=labels+next, critic_reward=known)"
     assert paper_comparable("doppler", settings)
 
 

@@ -59,6 +59,7 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
     import torch
 
     from doppler_cli.ltl import parse
+    from doppler_cli.models.critic import known_progressions
     from doppler_cli.models.rgcn import FormulaGraphs
 
     props = critic.config.propositions
@@ -80,7 +81,17 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
         # whose computed part is piecewise constant in the rows and gives no gradient; the
         # final ranking (score) includes it.
         traj = critic.normalizer.normalize(model.unnormalize(x0_hat))
-        return critic.q1.value(state, critic.option_features(traj), emb)
+        feats = critic.option_features(traj)
+        after = None
+        if critic.config.next_formula:  # H reads φ_k of the rows as they stand
+            _, _, nxt = known_progressions(critic.config, items,
+                                           critic.option_truth(feats).cpu().numpy())
+            number: dict[Formula, int] = {}
+            idx = [number.setdefault(f, len(number)) for f in nxt.reshape(-1)]
+            with torch.no_grad():
+                e = critic.embed1(FormulaGraphs(list(number), props, device=dev).all())
+            after = e[torch.as_tensor(idx, dtype=torch.long, device=dev)].view(*nxt.shape, -1)
+        return critic.q1.value(state, feats, emb, after)
 
     return guide
 
