@@ -14,6 +14,12 @@ row was rolled out on the same episodes as the report's reference row (the paper
 the row ``doppler report --reference`` named: :mod:`.evidence`), its paired rollout difference
 to it with that difference's interval, the reference row itself marked as such.
 
+A ``headline:`` block condenses several folders into one table, one row per (env, method,
+split) with its nominal and perturbed rollout satisfaction side by side, for a README whose
+results fit on one screen (the full tables stay in BENCHMARKS.md)::
+
+    <!-- results:headline:I=table1-medium-doppler,II=table2-doppler -->
+
     python -m doppler_cli.evaluation.readme_tables            # exit 1 when README.md drifts
     python -m doppler_cli.evaluation.readme_tables --write    # rewrite the marked blocks
 """
@@ -30,9 +36,9 @@ from typing import Any
 
 from .evidence import reference_labels
 
-__all__ = ["BLOCK", "render_table", "update_readme"]
+__all__ = ["BLOCK", "render_headline", "render_table", "update_readme"]
 
-BLOCK = re.compile(r"(<!-- results:(?P<name>[A-Za-z0-9_./-]+) -->\n)(?P<body>.*?)"
+BLOCK = re.compile(r"(<!-- results:(?P<name>[A-Za-z0-9_.,:=/-]+) -->\n)(?P<body>.*?)"
                    r"(<!-- /results -->)", re.S)
 _CONDITION_ORDER = {"nominal": 0, "perturbed": 1}
 
@@ -96,16 +102,59 @@ def render_table(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+_HEADLINE_SPLITS = {"test": 0, "all": 1}  # the splits a headline shows, in this order
+
+
+def render_headline(tables: list[tuple[str, Mapping[str, Any]]]) -> str:
+    """One markdown table over several folders' summaries, ``tables`` (caption, summary):
+    per (env, method, split) of the test split (and ``all``, the quadruped's paper formula),
+    the nominal and perturbed rollout satisfaction with their 95% intervals, each beside the
+    paper's figure and verdict where the row runs the paper's method."""
+    head = ["table", "env", "method", "split", "tasks × starts × seeds",
+            "nominal % [95% CI]", "paper (verdict)", "perturbed % [95% CI]", "paper (verdict)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for caption, summary in tables:
+        groups: dict[tuple[str, str, str], dict[str, Mapping[str, Any]]] = {}
+        for r in summary.get("statistics") or []:
+            if r["split"] in _HEADLINE_SPLITS and r["condition"] in _CONDITION_ORDER:
+                groups.setdefault((r["env"], r["label"], r["split"]), {})[r["condition"]] = r
+        order = sorted(groups, key=lambda g: (
+            g[0], not any(r.get("paper_method") for r in groups[g].values()), g[1],
+            _HEADLINE_SPLITS[g[2]]))
+        for env, label, split in order:
+            by = groups[(env, label, split)]
+            first = by.get("nominal") or by["perturbed"]
+            roll = first.get("roll_sat") or {}
+            tasks, seeds = first.get("tasks") or 0, roll.get("seeds") or 0
+            starts = round((roll.get("episodes") or 0) / (tasks * seeds)) if tasks and seeds \
+                else 0
+            cells = [caption, env, f"`{label}`", split, f"{tasks} × {starts} × {seeds}"]
+            for cond in ("nominal", "perturbed"):
+                q = (by.get(cond) or {}).get("roll_sat")
+                cells += [_cell(q, 1), _paper(q, 1)]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _summary(results: Path, name: str, block: str) -> Mapping[str, Any]:
+    path = results / name / "summary.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no results for the README block 'results:{block}'")
+    return json.loads(path.read_text())
+
+
 def update_readme(text: str, results: Path) -> str:
     """``text`` with every marked block rendered from ``results/<name>/summary.json``
     (FileNotFoundError naming the folder when a block's results are missing)."""
 
     def repl(m: re.Match[str]) -> str:
-        path = results / m["name"] / "summary.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no results for the README block "
-                                    f"'results:{m['name']}'")
-        body = render_table(json.loads(path.read_text()))
+        name = m["name"]
+        if name.startswith("headline:"):
+            parts = [item.partition("=") for item in name[len("headline:"):].split(",")]
+            body = render_headline([(cap, _summary(results, folder, name))
+                                    for cap, _, folder in parts])
+        else:
+            body = render_table(_summary(results, name, name))
         return m.group(1) + body + m.group(4)
 
     return BLOCK.sub(repl, text)

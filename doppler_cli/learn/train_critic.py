@@ -354,7 +354,8 @@ class CriticTrainer(Trainer):
                 + ("; target clipped to the reward's range" if self.bound is not None else "")
                 + ("; option labels as critic input" if self.regions is not None else "")
                 + ("; option reward computed (Q = r + (1 - end) H)"
-                   if config.known_reward else ""))
+                   if config.known_reward else "")
+                + ("; H reads the formula the option leaves" if config.next_formula else ""))
         self.gamma_k = float(config.gamma) ** self.k
         known = self.critic_cfg.known_reward
         # The targets' computed part (bellman_targets' known), built once for the run.
