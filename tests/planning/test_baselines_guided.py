@@ -253,3 +253,47 @@ def test_cli_refuses_a_regressor_of_another_plan_model(tiny, tmp_path, run_cli):
     errors = [x for x in res.err.strip().splitlines() if x.startswith("doppler: error:")]
     assert len(errors) == 1 and "trained for plan model" in errors[0], res.err
     assert str(run / "regressor.pt") in errors[0] and not out.exists()
+
+
+def test_q_guidance_feeds_a_next_formula_critic_phi_progressed_along_the_rows():
+    """With ``next_formula`` the guide's H reads φ_k of the options' rows as they stand (the
+    labels are piecewise constant in the rows, so the gradient flows through H alone)."""
+    from types import SimpleNamespace
+
+    from doppler_cli.ltl import progress_trace
+    from doppler_cli.models.critic import CriticConfig, TwinCritic
+    from doppler_cli.models.normalizer import LimitsNormalizer
+    from doppler_cli.models.rgcn import FormulaGraphs
+    from doppler_cli.planning.baselines.q_guidance import q_guide
+
+    regions = {"propositions": ["p0", "p1"], "position_dims": [0, 1], "regions": [
+        {"name": "p0", "kind": "box", "center": [-0.9, 0.0], "half": [0.1, 1.0]},
+        {"name": "p1", "kind": "box", "center": [0.9, 0.0], "half": [0.1, 1.0]}]}
+    torch.manual_seed(0)
+    cfg = CriticConfig(obs_dim=2, act_dim=1, horizon=3, propositions=("p0", "p1"),
+                       hidden=(8,), gnn_layers=1, option_labels=regions,
+                       known_reward={"gamma": 0.5, "true_terminal": True}, next_formula=True)
+    critic = TwinCritic(cfg, LimitsNormalizer(np.array([-1, -1, -1], np.float32),
+                                              np.array([1, 1, 1], np.float32)))
+    phi = "~p1 U (p0 & (~p1 U p1))"
+    guide = q_guide(critic, SimpleNamespace(unnormalize=lambda x: x),
+                    torch.zeros(1, 2), [phi])
+    seen = {}
+    real = critic.q1.value
+
+    def spy(state, option, emb, nxt=None):
+        seen["nxt"] = nxt
+        return real(state, option, emb, nxt)
+
+    critic.q1.value = spy  # type: ignore[method-assign]
+    x0 = torch.zeros(1, 2, 3, 3, requires_grad=True)  # two options: p0 at row 1, all free
+    with torch.no_grad():
+        x0[0, 0, 1, 1] = -0.9
+    q = guide(x0, 0)
+    q.sum().backward()
+    assert x0.grad is not None and q.shape == (1, 2)
+    f = parse(phi, ("p0", "p1"))
+    want = [progress_trace(f, [{"p0"}, set()])[-1], progress_trace(f, [set(), set()])[-1]]
+    assert want[0] != want[1]
+    emb = critic.embed1(FormulaGraphs(want, ("p0", "p1")).all())
+    torch.testing.assert_close(seen["nxt"], emb[None])
