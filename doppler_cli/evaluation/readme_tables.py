@@ -16,7 +16,8 @@ to it with that difference's interval, the reference row itself marked as such.
 
 A ``headline:`` block condenses several folders into one table, one row per (env, method,
 split) with its nominal and perturbed rollout satisfaction side by side, for a README whose
-results fit on one screen (the full tables stay in BENCHMARKS.md)::
+results fit on one screen (test, train and ``all`` rows; the full tables stay in
+BENCHMARKS.md)::
 
     <!-- results:headline:I=table1-medium-doppler,II=table2-doppler -->
 
@@ -102,16 +103,22 @@ def render_table(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-_HEADLINE_SPLITS = {"test": 0, "all": 1}  # the splits a headline shows, in this order
+_HEADLINE_SPLITS = {"test": 0, "train": 1, "all": 2}  # the splits a headline shows, in order
 
 
 def render_headline(tables: list[tuple[str, Mapping[str, Any]]]) -> str:
     """One markdown table over several folders' summaries, ``tables`` (caption, summary):
-    per (env, method, split) of the test split (and ``all``, the quadruped's paper formula),
+    per (env, method, split) of the test and training splits (and ``all``, the quadruped's
+    paper formula; validation rows are left out),
     the nominal and perturbed rollout satisfaction with their 95% intervals, each beside the
-    paper's figure and verdict where the row runs the paper's method."""
+    paper's figure and verdict where the row runs the paper's method (and the nominal task
+    score beside the paper's, where some row has one)."""
+    score = any(r.get("roll_score") for _, summary in tables
+                for r in summary.get("statistics") or [])
     head = ["table", "env", "method", "split", "tasks × starts × seeds",
             "nominal % [95% CI]", "paper (verdict)", "perturbed % [95% CI]", "paper (verdict)"]
+    if score:  # PushT's task score, nominal, beside the paper's
+        head += ["nominal score [95% CI]", "paper (verdict)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for caption, summary in tables:
         groups: dict[tuple[str, str, str], dict[str, Mapping[str, Any]]] = {}
@@ -132,6 +139,9 @@ def render_headline(tables: list[tuple[str, Mapping[str, Any]]]) -> str:
             for cond in ("nominal", "perturbed"):
                 q = (by.get(cond) or {}).get("roll_sat")
                 cells += [_cell(q, 1), _paper(q, 1)]
+            if score:
+                q = (by.get("nominal") or {}).get("roll_score")
+                cells += [_cell(q, 3), _paper(q, 3)]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from doppler_cli.evaluation.readme_tables import BLOCK, render_table, update_readme
+from doppler_cli.evaluation.readme_tables import BLOCK, render_headline, render_table, update_readme
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -103,15 +103,23 @@ def test_an_env_column_only_when_the_rows_span_several_envs() -> None:
 def test_a_headline_puts_nominal_and_perturbed_side_by_side_per_method(tmp_path: Path) -> None:
     perturbed = {**SUMMARY["statistics"][1], "condition": "perturbed",
                  "roll_sat": _q(86.0, 83.0, 89.0)}
-    train = {**SUMMARY["statistics"][1], "split": "train"}  # not a headline split
+    val = {**SUMMARY["statistics"][1], "split": "val"}  # not a headline split
     (tmp_path / "t1").mkdir()
     (tmp_path / "t1" / "summary.json").write_text(json.dumps(
-        {"statistics": [*SUMMARY["statistics"], perturbed, train]}))
+        {"statistics": [*SUMMARY["statistics"], perturbed, val]}))
     text = "<!-- results:headline:I=t1 -->\nold\n<!-- /results -->\n"
     lines = update_readme(text, tmp_path).splitlines()[1:-1]
     assert len(lines) == 4  # header, rule, doppler, doppler-iid: one row per method
     assert lines[2].startswith("| I | maze2d-medium | `doppler` | test | 2 × 10 × 3 |")
     assert "91.2 [88.0, 94.5] | 89.6 (level) | 86.0 [83.0, 89.0] |" in lines[2]
     assert "`doppler-iid`" in lines[3] and "88.0 (below) | – |" in lines[3]
+    assert "score" not in lines[0]  # no row has a task score
     with pytest.raises(FileNotFoundError, match="missing"):
         update_readme("<!-- results:headline:I=missing -->\n<!-- /results -->\n", tmp_path)
+
+
+def test_a_headline_adds_the_nominal_score_where_a_row_has_one() -> None:
+    row = {**SUMMARY["statistics"][1], "roll_score": _q(0.239, 0.211, 0.266, 0.432, "below")}
+    lines = render_headline([("II", {"statistics": [row]})]).splitlines()
+    assert lines[0].endswith("| nominal score [95% CI] | paper (verdict) |")
+    assert lines[2].endswith("| 0.239 [0.211, 0.266] | 0.432 (below) |")
