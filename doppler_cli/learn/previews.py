@@ -26,9 +26,8 @@ import torch
 from torch import Tensor
 
 from doppler_cli.ltl import Closure, Formula, formula_depth, parse, progress
-from doppler_cli.models.critic import TwinCritic, known_progressions, with_known
+from doppler_cli.models.critic import TwinCritic, embed_each, known_progressions, with_known
 from doppler_cli.models.diffusion import OptionDiffusion
-from doppler_cli.models.rgcn import FormulaGraphs
 from doppler_cli.models.sampling import sample_iid
 
 from .data import TrainingData
@@ -125,18 +124,14 @@ def critic_map(
     panels = []
     truth = (critic.option_truth(options).cpu().numpy()
              if critic.config.known_reward is not None else None)
-    for phi in formulas:
-        known = after = None
+    emb = embed_each(critic, list(formulas))
+    for j, phi in enumerate(formulas):
+        known = nxt = None
         if truth is not None:  # Q = r_Ψ + (1 − end) H (models.critic, "Known reward")
             known = known_progressions(critic.config, [phi] * len(pts), truth)
-        number = {phi: 0}
-        if known is not None and critic.config.next_formula:  # φ_k's embeddings too
-            after = [number.setdefault(f, len(number)) for f in known[2].reshape(-1)]
-        emb = critic.embed1(FormulaGraphs(list(number), critic.config.propositions,
-                                          device=dev).all())
-        nxt = (None if after is None else
-               emb[torch.as_tensor(after, device=dev)].view(*known[2].shape, -1))
-        q = critic.q1.value(state[:, None, :], options, emb[0][None, None, :], nxt)
+            if critic.config.next_formula:  # and H reads φ_k's embedding
+                nxt = embed_each(critic, known[2])
+        q = critic.q1.value(state[:, None, :], options, emb[j][None, None, :], nxt)
         if known is not None:
             q = with_known(q, torch.as_tensor(known[0], device=dev),
                            torch.as_tensor(known[1], device=dev))

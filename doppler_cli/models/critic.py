@@ -65,7 +65,7 @@ the labelling function determines is exact, and H learns what follows the option
 and the task reward where there is one). Training computes r_Ψ of the data windows from the
 closure's table and of the target proposals from their labels
 (``learn.critic_targets.bellman_targets``); the planner's :func:`score` progresses any formula
-along each candidate's imagined labels (:func:`known_outcomes`). It needs ``option_labels``
+along each candidate's imagined labels (:func:`known_progressions`). It needs ``option_labels``
 (the labeller) and the option's full rows (``option_dims`` unset), from which a proposal's
 labels are read back (:meth:`TwinCritic.option_truth`).
 
@@ -122,7 +122,7 @@ __all__ = [
     "QNetwork",
     "TwinCritic",
     "critic_payload",
-    "known_outcomes",
+    "embed_each",
     "known_progressions",
     "label_features",
     "load_critic",
@@ -444,21 +444,15 @@ def with_known(h: Tensor, reward: Tensor, free: Tensor) -> Tensor:
     return reward + free * h
 
 
-def known_outcomes(config: CriticConfig, formulas: Sequence[Formula], truth: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """``(r_Ψ, free)`` float32 of options under their formulas, by LTL progression: ``truth``
-    (N, ..., k, P) bool labels of each option's rows 1..k, ``formulas`` N (one per leading
-    row, any formula over the critic's propositions); ``r_Ψ = Σ_t γ^t r_t``
-    (:func:`doppler_cli.ltl.option_reward`) and ``free`` 0 where φ progressed along the option
-    ends the episode (``false``, or ``true`` where ``true_terminal``), else 1."""
-    reward, free, _ = known_progressions(config, formulas, truth)
-    return reward, free
-
-
 def known_progressions(config: CriticConfig, formulas: Sequence[Formula], truth: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`known_outcomes` and φ_k: ``(r_Ψ, free, φ_k)``, φ_k an object array of the
-    formulas φ progressed along each option (shaped like ``r_Ψ``)."""
+    """``(r_Ψ, free, φ_k)`` of options under their formulas, by LTL progression: ``truth``
+    (N, ..., k, P) bool labels of each option's rows 1..k, ``formulas`` N (one per leading
+    row, any formula over the critic's propositions); ``r_Ψ = Σ_t γ^t r_t``
+    (:func:`doppler_cli.ltl.option_reward`) float32, ``free`` float32 0 where φ progressed
+    along the option ends the episode (``false``, or ``true`` where ``true_terminal``), else 1,
+    and φ_k an object array of the formulas φ progressed along each option (all shaped
+    (N, ...))."""
     from doppler_cli.ltl import FALSE, TRUE, option_reward
 
     kr = config.known_reward
@@ -486,6 +480,20 @@ def known_progressions(config: CriticConfig, formulas: Sequence[Formula], truth:
                 memo[key] = (r, 0.0 if end else 1.0, last)
             reward[i, j], free[i, j], nxt[i, j] = memo[key]
     return reward.reshape(lead), free.reshape(lead), nxt.reshape(lead)
+
+
+@torch.no_grad()
+def embed_each(critic: TwinCritic, formulas: Sequence[Formula] | np.ndarray) -> Tensor:
+    """Q1's formula embeddings (*shape, E) of ``formulas`` (a sequence, or an object array of
+    any shape), on the critic's device; each distinct formula is encoded once."""
+    shape = formulas.shape if isinstance(formulas, np.ndarray) else (len(formulas),)
+    flat = list(formulas.reshape(-1)) if isinstance(formulas, np.ndarray) else list(formulas)
+    number: dict[Formula, int] = {}
+    rows = [number.setdefault(f, len(number)) for f in flat]
+    dev = critic.normalizer.mins.device
+    emb = critic.embed1(FormulaGraphs(list(number), critic.config.propositions,
+                                      device=dev).all())
+    return emb[torch.as_tensor(rows, dtype=torch.long, device=dev)].view(*shape, -1)
 
 
 def make_target(critic: TwinCritic) -> TwinCritic:

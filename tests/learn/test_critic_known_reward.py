@@ -19,7 +19,7 @@ from doppler_cli.ltl import build_closure
 from doppler_cli.models.critic import (
     CriticConfig,
     TwinCritic,
-    known_outcomes,
+    known_progressions,
     load_critic,
     score,
 )
@@ -86,7 +86,7 @@ def test_training_records_the_setting_and_scores_with_it(tmp_path):
     start = torch.tensor([[-0.9, 0.0]])
     opts = _lines(start)  # (1, M, H, D) options from the start
     truth = critic.option_truth(critic.option_features(normalizer.normalize(opts)))
-    r, free = known_outcomes(critic.config, [closure.formulas[closure.index("~p0 U p1")]],
+    r, free, _ = known_progressions(critic.config, [closure.formulas[closure.index("~p0 U p1")]],
                              truth.numpy())
     q = score(critic, start, "~p0 U p1", opts)
     ended = free[0] == 0

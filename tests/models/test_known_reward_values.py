@@ -16,7 +16,7 @@ from doppler_cli.models.critic import (
     CriticConfig,
     TwinCritic,
     critic_payload,
-    known_outcomes,
+    known_progressions,
     load_critic,
     save_critic,
     score,
@@ -86,14 +86,14 @@ def test_every_value_the_planner_can_ask_for_includes_it():
                                    torch.tensor(want))
 
 
-def test_known_outcomes_follow_progression_for_a_nested_until():
+def test_known_progressions_follow_progression_for_a_nested_until():
     cfg = _critic().config
     phi = parse("~p1 U (p0 & (~p1 U p1))", PROPS)  # p0, then p1, never p1 before p0
     truth = np.zeros((1, 3, 4, 2), dtype=bool)
     truth[0, 0, 1, 0] = truth[0, 0, 3, 1] = True  # p0 at t = 1, p1 at t = 3: satisfied, γ³
     truth[0, 1, 0, 1] = True  # p1 first: violated at t = 0
     truth[0, 2, 2, 0] = True  # p0 only: progressed, still open
-    reward, free = known_outcomes(cfg, [phi], truth)
+    reward, free, _ = known_progressions(cfg, [phi], truth)
     np.testing.assert_allclose(reward[0], [GAMMA ** 3, -1.0, 0.0], rtol=1e-6)
     np.testing.assert_array_equal(free[0], [0.0, 0.0, 1.0])
 

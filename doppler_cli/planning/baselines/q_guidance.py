@@ -59,8 +59,7 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
     import torch
 
     from doppler_cli.ltl import parse
-    from doppler_cli.models.critic import known_progressions
-    from doppler_cli.models.rgcn import FormulaGraphs
+    from doppler_cli.models.critic import embed_each, known_progressions
 
     props = critic.config.propositions
     dev = critic.normalizer.mins.device
@@ -69,11 +68,8 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
     except ValueError as exc:  # LTLSyntaxError: a proposition the model does not know
         raise InputError(f"q-guidance: formula is not over the critic's propositions "
                          f"{list(props)} ({exc})") from None
-    number: dict[Formula, int] = {}
-    rows = [number.setdefault(f, len(number)) for f in items]  # each distinct formula once
+    emb = embed_each(critic, items)[:, None, :]
     with torch.no_grad():
-        emb = critic.embed1(FormulaGraphs(list(number), props, device=dev).all())
-        emb = emb[torch.as_tensor(rows, dtype=torch.long, device=dev)][:, None, :]
         state = critic.normalize_obs(start.to(dev, torch.float32))[:, None, :]
 
     def guide(x0_hat: torch.Tensor, i: int) -> torch.Tensor:
@@ -86,11 +82,7 @@ def q_guide(critic: TwinCritic, model: OptionDiffusion, start: torch.Tensor,
         if critic.config.next_formula:  # H reads φ_k of the rows as they stand
             _, _, nxt = known_progressions(critic.config, items,
                                            critic.option_truth(feats).cpu().numpy())
-            number: dict[Formula, int] = {}
-            idx = [number.setdefault(f, len(number)) for f in nxt.reshape(-1)]
-            with torch.no_grad():
-                e = critic.embed1(FormulaGraphs(list(number), props, device=dev).all())
-            after = e[torch.as_tensor(idx, dtype=torch.long, device=dev)].view(*nxt.shape, -1)
+            after = embed_each(critic, nxt)
         return critic.q1.value(state, feats, emb, after)
 
     return guide
