@@ -41,6 +41,13 @@ declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000 --option-labels"
 # tiny: short episodes (4 options) with the perturbation inside them, so a smoke run is quick.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
+# The open-loop baselines' one plan is executed until its rows run out (plan's default); the
+# variant +hold executes it as the LTLDoG / Diffuser reference scripts do (plan
+# --open-loop-steps limit: tracked for the env's episode limit, the last waypoint held at rest
+# after the plan's end), on the same models, into its own streams and its own report row
+# (open_loop_steps=limit): the row the baselines' published figures were measured under.
+declare -gA VARIANT_PLAN_FLAGS=([hold]="--open-loop-steps limit")
+declare -gA VARIANT_METHODS=([hold]="diffuser ltldog-s ltldog-r")
 
 TASKS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/data/tasks"
 domain_tasks() {  # ENV DIR: the paper's 160 train / 40 test Until formulas; 40 validation

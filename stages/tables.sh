@@ -103,9 +103,13 @@ done
 # + 2); doppler+progress (Table II) the --option-select progress extension on the same models,
 # planned and rolled out beside it, reported as its own row. Table III runs no progress row: with
 # the label-reading critic argmax Q1 beat the rule on both rooms' validation formulas, so the
-# rule is no longer a choice the table has to show.
+# rule is no longer a choice the table has to show. Table I's baselines run twice on the same
+# plans' models: as the stage runs them (the plan's rows, then the episode ends) and as the
+# reference scripts the paper's baseline figures come from (the variant +hold: tracked for the
+# env's episode limit, the last waypoint held), each its own row.
 case "$table" in
-  1) domain=maze2d methods="diffuser ltldog-s ltldog-r doppler" extra=()
+  1) domain=maze2d extra=()
+     methods="diffuser ltldog-s ltldog-r diffuser+hold ltldog-s+hold ltldog-r+hold doppler"
      case "$t_env" in
        "") envs="maze2d-medium maze2d-large" ;;
        maze2d-medium|maze2d-large) envs=$t_env ;;

@@ -143,9 +143,10 @@ def method_specs(out: str) -> set[str]:
 
 def test_table2_plans_the_paper_method_and_the_progress_rule_beside_it(tmp_path):
     """Table II: doppler as published (argmax Q1, no --option-select) and doppler+progress,
-    the rule as an extra row on the same models; Tables I, III and IV run the paper's methods
-    only."""
-    for table, want in (("1", {"diffuser", "ltldog-s", "ltldog-r", "doppler"}),
+    the rule as an extra row on the same models; Table I adds its baselines executed as the
+    reference scripts execute them (+hold); Tables III and IV run the paper's methods only."""
+    for table, want in (("1", {"diffuser", "ltldog-s", "ltldog-r", "diffuser+hold",
+                               "ltldog-s+hold", "ltldog-r+hold", "doppler"}),
                         ("2", {"diffusion-policy", "ltldog-s", "ltldog-r", "doppler",
                                "doppler+progress"}),
                         ("3", {"ltldog-s", "doppler"}),

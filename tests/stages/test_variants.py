@@ -117,6 +117,28 @@ def test_the_quadruped_rooms_doppler_is_argmax_q_and_the_variant_adds_the_rule(t
     assert sum(c[0] == "train-critic" for c in cmds) == 2  # one per room
 
 
+def test_maze2d_hold_variant_executes_the_baselines_plan_for_the_episode_limit(tmp_path):
+    """Maze2d's +hold: the open-loop baselines planned with --open-loop-steps limit (the
+    LTLDoG / Diffuser reference's execution) on their own models, into their own streams; the
+    base rows keep plan's default; doppler has no such variant."""
+    out, cmds = pipeline(tmp_path, "maze2d.sh", "--methods",
+                         "ltldog-s ltldog-r ltldog-s+hold ltldog-r+hold diffuser+hold")
+    plans = plans_by_output(cmds)
+    for m in ("ltldog-s", "ltldog-r"):
+        base, hold = plans[f"plans-{m}.jsonl"], plans[f"plans-{m}+hold.jsonl"]
+        assert "--open-loop-steps" not in base
+        assert value(hold, "--open-loop-steps") == "limit"
+        assert value(hold, "--method") == m
+        assert value(hold, "--models") == value(base, "--models") == str(out / "seed-0")
+    assert value(plans["plans-diffuser+hold.jsonl"], "--method") == "diffuser"
+    # one plan model and one regressor, shared by the base rows and the variants
+    assert [c[0] for c in trainings(cmds)] == ["train-diffusion", "train-regressor"]
+    env, _ = fake_env(tmp_path / "refused")
+    r = run(["bash", STAGES / "maze2d.sh", "--preset", "tiny", "--methods", "doppler+hold",
+             "--out", tmp_path / "o", "--dry-run"], env=env)
+    assert r.code == 2 and "applies to diffuser ltldog-s ltldog-r only" in r.err, r.err
+
+
 def test_methods_all_includes_the_domains_variants(tmp_path):
     env, _ = fake_env(tmp_path)
     for script, want in (("pusht.sh", True), ("quadruped.sh", True), ("maze2d.sh", False)):
