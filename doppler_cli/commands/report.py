@@ -13,10 +13,13 @@ from doppler_cli.commands._options import force_option
 
 @click.command("report")
 @click.argument("results", nargs=-1, type=click.Path(dir_okay=True))
-@click.option("--episodes", "episodes_file", default=None, type=click.Path(dir_okay=False),
+@click.option("--episodes", "episodes_files", multiple=True, type=click.Path(dir_okay=False),
               help="Make the report from an episodes.csv(.gz) alone (no RESULTS): the "
                    "committed per-episode data regenerates summary.json and report.md; "
-                   "trajectory figures and videos are skipped.")
+                   "trajectory figures and videos are skipped. Repeat it to report the "
+                   "episodes of several files as one table (e.g. two committed results "
+                   "folders, whose rows then get paired differences to each other); an "
+                   "episode found in two files is an error.")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
               help="Report directory to write: report.md, report.html, summary.json and the "
                    "figures.")
@@ -34,7 +37,7 @@ from doppler_cli.commands._options import force_option
               help="Show the rollout videos found next to the inputs (RESULTS.videos/, from "
                    "`rollout --video N`) in report.html.")
 @force_option
-def report_command(results: tuple[str, ...], episodes_file: str | None, output: str,
+def report_command(results: tuple[str, ...], episodes_files: tuple[str, ...], output: str,
                    paper: bool, reference: str | None, figures: bool, videos: bool,
                    force: bool) -> None:
     """Report RESULTS (rollout results datasets or shard part directories; any mix of
@@ -60,16 +63,17 @@ def report_command(results: tuple[str, ...], episodes_file: str | None, output: 
     from doppler_cli.evaluation.metrics import load_results
     from doppler_cli.evaluation.report import rich_tables, write_report
 
-    if bool(results) == bool(episodes_file):
+    if bool(results) == bool(episodes_files):
         raise InputError("give RESULTS or --episodes FILE (one of them)")
-    inputs = list(results) if results else [episodes_file]
+    inputs = list(results) if results else list(episodes_files)
     check_not_input(output, inputs)
     refuse_existing(output, force)
     rows = None
-    if episodes_file:
-        from doppler_cli.evaluation.episodes import read_episodes
+    counts: list[tuple[str, int]] | None = None
+    if episodes_files:
+        from doppler_cli.evaluation.episodes import join_episodes
 
-        rows = read_episodes(episodes_file)
+        rows, counts = join_episodes(episodes_files)
     sets = load_results(results)
     provenance = make_provenance(argv=None, seed=None, config={"paper": paper,
                                                                "figures": figures,
@@ -80,7 +84,7 @@ def report_command(results: tuple[str, ...], episodes_file: str | None, output: 
         provenance["config"]["reference"] = reference
     report, out = write_report(output, sets, paper=paper, figures=figures, force=force,
                                provenance=provenance, videos=videos, episodes=rows,
-                               episodes_path=episodes_file, reference=reference)
+                               episodes_inputs=counts, reference=reference)
     from rich.console import Console
 
     # Wide tables: a log file or a pipe gets them unwrapped, a terminal at its own width.

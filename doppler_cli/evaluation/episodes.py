@@ -38,7 +38,7 @@ from typing import Any
 from .metrics import Group
 
 __all__ = ["COLUMNS", "EXTRA_COLUMNS", "dtl_rates", "episode_rows", "episode_verdict",
-           "read_episodes", "satisfaction_table", "write_episodes"]
+           "join_episodes", "read_episodes", "satisfaction_table", "write_episodes"]
 
 COLUMNS = ("env", "method", "label", "condition", "seed", "split", "task", "formula", "start",
            "mode", "verdict", "steps")
@@ -150,6 +150,35 @@ def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
             raise InputError(f"field {c!r} is not an integer", path=str(path),
                              line=k + 2) from None
     return rows
+
+
+def join_episodes(paths: Sequence[str | os.PathLike[str]]
+                  ) -> tuple[list[dict[str, Any]], list[tuple[str, int]]]:
+    """The rows of several episodes files as one table, sorted as :func:`episode_rows` sorts
+    (so the order of the files does not matter), and each file's path and row count.
+    InputError naming the file where an episode (env, label, condition, seed, split, task,
+    start, mode) is also in an earlier file: two reports' rows are joined, never counted
+    twice."""
+    from doppler_cli.errors import InputError
+
+    key_cols = ("env", "label", "condition", "seed", "split", "task", "start", "mode")
+    seen: dict[tuple[Any, ...], str] = {}
+    rows: list[dict[str, Any]] = []
+    counts: list[tuple[str, int]] = []
+    for path in paths:
+        mine = read_episodes(path)
+        for k, r in enumerate(mine):
+            key = tuple(r[c] for c in key_cols)
+            if key in seen and seen[key] != str(path):
+                where = dict(zip(key_cols, key, strict=True))
+                raise InputError(f"episode {where} is also in {seen[key]}", path=str(path),
+                                 line=k + 2)
+            seen[key] = str(path)
+        rows += mine
+        counts.append((str(path), len(mine)))
+    if len(paths) > 1:
+        rows.sort(key=lambda r: tuple(r[c] for c in COLUMNS))
+    return rows, counts
 
 
 RowKey = tuple[str, str, str, str, str, str]

@@ -453,15 +453,16 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
                  paper: bool = False, figures: bool = True, force: bool = False,
                  provenance: Mapping[str, Any] | None = None, videos: bool = True,
                  episodes: Sequence[Mapping[str, Any]] | None = None,
-                 episodes_path: str | None = None,
+                 episodes_inputs: Sequence[tuple[str, int]] | None = None,
                  reference: str | None = None) -> tuple[Report, Path]:
     """Compute everything and write the report directory atomically: report.md,
     summary.json (with the statistics of :mod:`.evidence`), episodes.csv, the figures and
     report.html (with the inputs' rollout videos unless ``videos`` is False;
-    :mod:`.report_html`); returns the report. With ``episodes`` (rows of an episodes file,
-    ``results`` empty) the report is made from them alone: no trajectory figures, no
-    videos. ``reference`` names the row (by label) the paired differences are taken
-    against, instead of the paper's method (:mod:`.evidence`)."""
+    :mod:`.report_html`); returns the report. With ``episodes`` (rows of episodes files,
+    ``results`` empty; ``episodes_inputs`` their paths and row counts) the report is made
+    from them alone: no trajectory figures, no videos. ``reference`` names the row (by
+    label) the paired differences are taken against, instead of the paper's method
+    (:mod:`.evidence`)."""
     from doppler_cli.artifacts import atomic_output
     from doppler_cli.artifacts.jsonutil import pretty_json
 
@@ -498,8 +499,8 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         body["statistics"] = evidence
         if reference is not None:
             body["paired_reference"] = reference
-        if episodes_path is not None:
-            body["inputs"] = [{"episodes": episodes_path, "rows": len(rows)}]
+        if episodes_inputs is not None:
+            body["inputs"] = [{"episodes": p, "rows": n} for p, n in episodes_inputs]
         if provenance is not None:
             body["provenance"] = dict(provenance)
         (tmp / "summary.json").write_text(pretty_json(body), encoding="utf-8")
@@ -513,8 +514,8 @@ def write_report(out_dir: str | os.PathLike[str], results: Sequence[ResultSet], 
         md += ["## Inputs", ""]
         md += [f"- `{r.path}`: {r.env_id}, {r.method}, {r.condition}, "
                f"{len(r.meta['task'])} episodes" for r in results]
-        if episodes_path is not None:
-            md.append(f"- `{episodes_path}`: {len(rows)} episode rows")
+        for p, n in episodes_inputs or ():
+            md.append(f"- `{p}`: {n} episode rows")
         (tmp / "report.md").write_text("\n".join(md) + "\n", encoding="utf-8")
         from .report_html import write_html
 

@@ -417,6 +417,39 @@ def test_episodes_csv_alone_regenerates_the_tables_and_statistics(tmp_path, two_
     assert main(["report", "-o", str(tmp_path / "c")]) == 2
 
 
+def test_episodes_of_several_files_join_into_the_report_of_all_their_results(tmp_path,
+                                                                             two_seeds,
+                                                                             run_cli):
+    """One report per seed, then --episodes of both: the tables, statistics and episode rows
+    of the report over both seeds' results, whatever the files' order; an episode in two files
+    is refused (one line, exit 2, nothing written)."""
+    both = tmp_path / "both"
+    assert main(["report", *map(str, two_seeds), "-o", str(both), "--paper", "--no-figures",
+                 "--no-videos"]) == 0
+    parts = []
+    for k, rs in enumerate(two_seeds):
+        parts.append(tmp_path / f"part{k}")
+        assert main(["report", str(rs), "-o", str(parts[-1]), "--no-figures",
+                     "--no-videos"]) == 0
+    files = [str(p / "episodes.csv") for p in parts]
+    want = json.loads((both / "summary.json").read_text())
+    for order in (files, files[::-1]):
+        out = tmp_path / f"joined-{order is files}"
+        assert main(["report", *sum((["--episodes", f] for f in order), []), "-o", str(out),
+                     "--paper", "--no-figures"]) == 0
+        got = json.loads((out / "summary.json").read_text())
+        assert got["tables"] == want["tables"] and got["statistics"] == want["statistics"]
+        assert (out / "episodes.csv").read_bytes() == (both / "episodes.csv").read_bytes()
+        assert [i["episodes"] for i in got["inputs"]] == order
+        rows = [i["rows"] for i in got["inputs"]]
+        assert sum(rows) == len((both / "episodes.csv").read_text().splitlines()) - 1
+    r = run_cli("report", "--episodes", files[0], "--episodes", str(both / "episodes.csv"),
+                "-o", str(tmp_path / "dup"))
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1, r.err
+    assert "is also in" in r.err and str(both / "episodes.csv") in r.err
+    assert not (tmp_path / "dup").exists()
+
+
 def test_a_reference_no_row_has_is_a_one_line_error_and_writes_nothing(tmp_path, two_seeds,
                                                                         capsys):
     out = tmp_path / "r"
