@@ -81,7 +81,8 @@ def test_update_fills_marked_blocks_only(tmp_path: Path) -> None:
         update_readme("<!-- results:t9 -->\n<!-- /results -->", tmp_path)
 
 
-@pytest.mark.parametrize("doc", ["README.md", "BENCHMARKS.md"])
+@pytest.mark.parametrize("doc", ["README.md", "BENCHMARKS.md",
+                                 "docs/experiments/validation-tables.md"])
 def test_the_documents_match_the_committed_results(doc: str) -> None:
     text = (ROOT / doc).read_text()
     if not BLOCK.search(text):
