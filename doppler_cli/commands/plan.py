@@ -112,6 +112,12 @@ def _quiet_stdout() -> None:
                    "limit, holding the last waypoint at rest after the plan's end; the "
                    "formula is judged on everything executed). Planning mode judges the plan "
                    "as sampled either way. Recorded in the plan records, so rollout uses it.")
+@click.option("--guide-scale", type=float, default=None,
+              help="The LTL guidance scale of ltldog-s (its posterior step's scale on the "
+                   "DTL score's gradient; default 10, the reference's) or ltldog-r (its "
+                   "regressor gradient's; default 50), >= 0. The reference's value was set "
+                   "for its own score's units; another is a tuned setting with its own report "
+                   "row (ltldog-s (scale=...)). Recorded in the plan records.")
 @click.option("--precision", type=click.Choice(list(PRECISIONS)), default=DEFAULT_PRECISION,
               show_default=True,
               help="Floating-point precision of the diffusion model's denoiser calls while "
@@ -164,7 +170,8 @@ def _quiet_stdout() -> None:
 def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, method: str,
                  mode: str, starts: int, starts_seed: int, n_tasks: int | None,
                  split: str | None, m: int, zeta: float, critic_value: str,
-                 option_select: str, open_loop_steps: str, precision: str,
+                 option_select: str, open_loop_steps: str, guide_scale: float | None,
+                 precision: str,
                  sampling_steps: int | None, replan_every: int | None,
                  max_options: int | None, max_steps: int | None, episode_limit: int | None,
                  batch: int, device: str, threads: int | None, seed: int | None, output: str,
@@ -193,7 +200,7 @@ def plan_command(ltl_files: tuple[str, ...], env_id: str, models_dir: str, metho
     settings = PlanSettings(
         method=method, mode=mode, starts=starts, starts_seed=starts_seed, tasks=n_tasks,
         split=split, m=m, zeta=zeta, critic_value=critic_value, option_select=option_select,
-        open_loop_steps=open_loop_steps,
+        open_loop_steps=open_loop_steps, guide_scale=guide_scale,
         replan_every=replan_every, max_options=max_options, max_steps=max_steps,
         episode_limit=episode_limit, batch=batch, seed=state().resolve_seed(seed),
         device=device, precision=precision, sampling_steps=sampling_steps)

@@ -130,6 +130,7 @@ class PlanSettings:
     critic_value: str = "q1"
     option_select: str = "critic"
     open_loop_steps: str = "plan"
+    guide_scale: float | None = None  # None: the method's own (ltldog-s 10, ltldog-r 50)
     replan_every: int | None = None
     max_options: int | None = None
     max_steps: int | None = None
@@ -146,6 +147,8 @@ class PlanSettings:
             raise InputError(f"--mode {self.mode}: the plan stage has one mode, planning "
                              "(`doppler rollout` runs the closed loop)")
         check_finite("--zeta", self.zeta, low=0.0)  # a diversity weight: 0 = none
+        if self.guide_scale is not None:
+            check_finite("--guide-scale", self.guide_scale, low=0.0)
         check_seed("--seed", self.seed)
         if self.precision not in PRECISIONS:
             raise InputError(f"--precision {self.precision}: expected one of "
@@ -273,6 +276,10 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             raise InputError(f"--option-select {s.option_select}: method '{s.method}' does "
                              "not choose among options (doppler, doppler-iid and q-guidance "
                              "do)")
+        guide_key = getattr(meth, "guide_scale_setting", None)
+        if s.guide_scale is not None and guide_key is None:
+            raise InputError(f"--guide-scale: method '{s.method}' has no LTL guidance scale "
+                             "(ltldog-s and ltldog-r do)")
         models = load_models(models_dir, meth.requires, env_id=env_id, device=dev)
         check_propositions(props, models)
         # K <= T of the loaded model(s); None when absent or all T (recorded as absent)
@@ -301,6 +308,8 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings["sampling_steps"] = n_sampling
         # --open-loop-steps: absent = plan (baselines.diffuser); InputError for a replanner
         method_settings.update(open_loop_steps_setting(meth, s.open_loop_steps))
+        if s.guide_scale is not None:  # the method's own scale is recorded either way
+            method_settings[guide_key] = float(s.guide_scale)
         method_settings.update(critic_variant_settings(models))
         method_settings.update(option_model_variant_settings(models))
         method_settings.update(step_limit_setting(config.max_steps, default_steps))

@@ -15,6 +15,7 @@ from planning_stubs import LineMethod
 
 from doppler_cli.cli import main
 from doppler_cli.envs.registry import make
+from doppler_cli.evaluation.metrics import method_label
 from doppler_cli.ltl import parse, progress
 from doppler_cli.planning.methods import get_method, load_models
 from doppler_cli.planning.perturb import PerturbConfig
@@ -251,6 +252,31 @@ def test_plan_and_rollout_commands_run_the_baseline(name, tiny, tmp_path):
     assert all(set(r["models"]) == {"plan"} and r["steps"] <= H - 1 for r in recs)
     out = tmp_path / f"{name}.zarr"
     assert _cli("rollout", plans, "--perturb", "-o", out) == 0
+
+
+def test_guide_scale_reaches_the_sampler_and_the_records(tiny, tmp_path, capsys):
+    """plan --guide-scale: at 0, ltldog-s's plans are diffuser's bit for bit (the scale is the
+    one the sampler used, not only a label); the records carry it, so the report's label
+    names it; a method without LTL guidance refuses the flag (one line, exit 2)."""
+    def plans(method: str, *extra) -> list[dict]:
+        out = tmp_path / f"{method}{''.join(map(str, extra))}.jsonl"
+        assert _cli("plan", "--ltl-file", tiny["tasks"], "--env", ENV, "--models",
+                    tiny["run"], "--method", method, "--starts", 1, "--threads", 1, *extra,
+                    "-o", out) == 0
+        return [json.loads(x) for x in out.read_text().splitlines()[1:]]
+
+    plain = plans("diffuser")
+    zero = plans("ltldog-s", "--guide-scale", 0)
+    assert [r["states"] for r in zero] == [r["states"] for r in plain]
+    assert all(r["settings"]["scale"] == 0.0 for r in zero)
+    assert method_label("ltldog-s", zero[0]["settings"]) == "ltldog-s (scale=0)"
+    default = plans("ltldog-s")
+    assert method_label("ltldog-s", default[0]["settings"]) == "ltldog-s"
+    capsys.readouterr()
+    assert _cli("plan", "--ltl-file", tiny["tasks"], "--env", ENV, "--models", tiny["run"],
+                "--method", "diffuser", "--guide-scale", 1, "-o", tmp_path / "no.jsonl") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--guide-scale" in err[0] and not (tmp_path / "no.jsonl").exists()
 
 
 def test_a_run_folder_without_plan_pt_is_a_one_line_error(tiny, tmp_path, capsys):
