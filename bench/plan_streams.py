@@ -1,0 +1,105 @@
+"""Planning satisfaction of plan streams, each with its 95% task-bootstrap interval, and the
+paired difference of each to the first stream (the reference), on the episodes they share.
+
+For settings whose effect is on the plan itself (a guidance scale, a sampler setting), where a
+rollout would only re-sample the same plans: ``doppler plan`` records each episode's verdict,
+so no rollout and no report are needed. Streams of several model seeds under one label are
+pooled (one ``--stream`` per file, the same label repeated); episodes pair by (seed, task,
+start index), and the statistics are :mod:`doppler_cli.evaluation.stats`'s, as in
+``doppler report``::
+
+    .venv/bin/python bench/plan_streams.py \\
+        --stream "scale 10=runs/gs/seed-0/plans-ltldog-s-scale10-val.jsonl" \\
+        --stream "scale 10=runs/gs/seed-1/plans-ltldog-s-scale10-val.jsonl" \\
+        --stream "scale 3=runs/gs/seed-0/plans-ltldog-s-scale3-val.jsonl" ...
+
+Prints a markdown table on stdout: label, episodes, seeds, planning satisfaction % [95% CI],
+paired difference to the reference % [95% CI].
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from doppler_cli.evaluation.stats import bootstrap_rate, paired_difference  # noqa: E402
+
+Episodes = dict[int, dict[str, list[tuple[int, float]]]]
+
+
+def read_stream(path: Path) -> list[dict[str, Any]]:
+    """The episode records of a plan stream (its first line, the provenance, skipped)."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    return [json.loads(x) for x in lines[1:] if x.strip()]
+
+
+def episodes_of(records: Sequence[dict[str, Any]]) -> Episodes:
+    """seed -> task -> [(start index, 1.0 satisfied / 0.0 not)]."""
+    out: Episodes = {}
+    for r in records:
+        value = 1.0 if r["verdict"] == "satisfied" else 0.0
+        out.setdefault(int(r["seed"]), {}).setdefault(str(r["task"]), []).append(
+            (int(r["start_index"]), value))
+    return out
+
+
+def ordered(eps: Episodes) -> dict[int, dict[str, list[float]]]:
+    """The values of each task in start-index order (how the statistics pair two sides)."""
+    return {s: {t: [v for _, v in sorted(vals)] for t, vals in tasks.items()}
+            for s, tasks in eps.items()}
+
+
+def _cell(est: Any, signed: bool = False) -> str:
+    if est is None:
+        return "–"
+    f = "{:+.1f}" if signed else "{:.1f}"
+    return f"{f.format(100 * est.mean)} [{f.format(100 * est.low)}, {f.format(100 * est.high)}]"
+
+
+def table(streams: Sequence[tuple[str, Path]]) -> str:
+    """The markdown table of the streams, grouped by label in their first-seen order."""
+    groups: dict[str, Episodes] = {}
+    for label, path in streams:
+        eps = episodes_of(read_stream(path))
+        g = groups.setdefault(label, {})
+        for s, tasks in eps.items():
+            if s in g:
+                raise SystemExit(f"{path}: seed {s} already given for {label!r}")
+            g[s] = tasks
+    labels = list(groups)
+    ref = ordered(groups[labels[0]])
+    rows = ["| stream | episodes | seeds | planning sat. % [95% CI] | paired Δ to "
+            f"{labels[0]} [95% CI] |", "|---|---:|---:|---|---|"]
+    for label in labels:
+        eps = ordered(groups[label])
+        est = bootstrap_rate(eps)
+        pair = "reference" if label == labels[0] else _cell(paired_difference(eps, ref), True)
+        n = sum(len(v) for tasks in eps.values() for v in tasks.values())
+        rows.append(f"| {label} | {n} | {len(eps)} | {_cell(est)} | {pair} |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--stream", action="append", required=True, metavar="LABEL=PLANS.jsonl",
+                    help="a plan stream and its row label (repeat; the first label is the "
+                         "reference of the paired differences)")
+    args = ap.parse_args(argv)
+    streams = []
+    for spec in args.stream:
+        label, sep, path = spec.partition("=")
+        if not sep or not label or not path:
+            ap.error(f"--stream {spec!r}: expected LABEL=PATH")
+        streams.append((label, Path(path)))
+    print(table(streams))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,47 @@
+"""bench/plan_streams.py: planning satisfaction of plan streams, pooled per label over seeds,
+with the paired difference to the first label on the (seed, task, start) episodes both hold."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "plan_streams.py"
+sys.path.insert(0, str(SCRIPT.parent))
+spec = importlib.util.spec_from_file_location("plan_streams", SCRIPT)
+plan_streams = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(plan_streams)
+
+
+def stream(path: Path, seed: int, verdicts: dict[str, list[str]]) -> Path:
+    """A plan stream: a provenance line, then one record per (task, start) with its verdict;
+    starts written in reverse order, so pairing must go by start index, not by line."""
+    lines = [json.dumps({"provenance": {}})]
+    for task, vs in verdicts.items():
+        for i in reversed(range(len(vs))):
+            lines.append(json.dumps({"task": task, "start_index": i, "seed": seed,
+                                     "verdict": vs[i]}))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_rates_pool_seeds_and_pair_by_start_index(tmp_path):
+    s, v = "satisfied", "violated"
+    a0 = stream(tmp_path / "a0.jsonl", 0, {"t1": [s, v], "t2": [v, v]})
+    a1 = stream(tmp_path / "a1.jsonl", 1, {"t1": [s, s], "t2": [v, v]})
+    b0 = stream(tmp_path / "b0.jsonl", 0, {"t1": [s, s], "t2": [s, v]})
+    b1 = stream(tmp_path / "b1.jsonl", 1, {"t1": [s, s], "t2": [v, s]})
+    out = plan_streams.table([("a", a0), ("a", a1), ("b", b0), ("b", b1)]).splitlines()
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in out[2:]}
+    # a: seed 0 1/4, seed 1 2/4 -> 37.5; b: 3/4 and 3/4 -> 75.0
+    assert rows["a"][1:3] == ["8", "2"] and rows["a"][3].startswith("37.5 [")
+    assert rows["a"][4].rstrip(" |") == "reference"
+    assert rows["b"][3].startswith("75.0 [") and rows["b"][4].startswith("+37.5 [")
+
+
+def test_a_seed_given_twice_for_one_label_is_refused(tmp_path):
+    a = stream(tmp_path / "a.jsonl", 0, {"t": ["satisfied"]})
+    with pytest.raises(SystemExit, match="seed 0 already given"):
+        plan_streams.table([("a", a), ("a", a)])
