@@ -14,7 +14,9 @@ start index), and the statistics are :mod:`doppler_cli.evaluation.stats`'s, as i
         --stream "scale 3=runs/gs/seed-0/plans-ltldog-s-scale3-val.jsonl" ...
 
 Prints a markdown table on stdout: label, episodes, seeds, planning satisfaction % [95% CI],
-paired difference to the reference % [95% CI].
+paired difference to the reference % [95% CI]. ``--csv FILE`` (``.gz`` to gzip) also writes the
+episodes in ``episodes.csv``'s columns (``mode`` plan, ``label`` the stream's), the per-episode
+data a results folder keeps.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from doppler_cli.evaluation.episodes import episode_verdict, write_episodes  # noqa: E402
 from doppler_cli.evaluation.stats import bootstrap_rate, paired_difference  # noqa: E402
 
 Episodes = dict[int, dict[str, list[tuple[int, float]]]]
@@ -85,19 +88,42 @@ def table(streams: Sequence[tuple[str, Path]]) -> str:
     return "\n".join(rows)
 
 
+def csv_rows(streams: Sequence[tuple[str, Path]]) -> list[dict[str, Any]]:
+    """One ``episodes.csv`` row per episode of every stream (``mode`` plan), sorted as the
+    report sorts them."""
+    from doppler_cli.evaluation.episodes import COLUMNS
+
+    rows = []
+    for label, path in streams:
+        for r in read_stream(path):
+            rows.append({"env": r["env"], "method": r["method"], "label": label,
+                         "condition": "nominal", "seed": int(r["seed"]),
+                         "split": str(r.get("split") or ""), "task": r["task"],
+                         "formula": r["formula"], "start": int(r["start_index"]),
+                         "mode": "plan", "verdict": episode_verdict(r["verdict"], r["end"]),
+                         "steps": int(r["steps"]),
+                         "settings": json.dumps(r.get("settings") or {}, sort_keys=True)})
+    rows.sort(key=lambda row: tuple(row[c] for c in COLUMNS))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stream", action="append", required=True, metavar="LABEL=PLANS.jsonl",
-                    help="a plan stream and its row label (repeat; the first label is the "
-                         "reference of the paired differences)")
+                    help="a plan stream and its row label, split at the last '=' (repeat; "
+                         "the first label is the reference of the paired differences)")
+    ap.add_argument("--csv", type=Path, default=None,
+                    help="also write the episodes as an episodes.csv (.gz: gzipped)")
     args = ap.parse_args(argv)
     streams = []
     for spec in args.stream:
-        label, sep, path = spec.partition("=")
+        label, sep, path = spec.rpartition("=")  # a label may hold '=' (scale=10)
         if not sep or not label or not path:
             ap.error(f"--stream {spec!r}: expected LABEL=PATH")
         streams.append((label, Path(path)))
     print(table(streams))
+    if args.csv is not None:
+        write_episodes(csv_rows(streams), args.csv)
     return 0
 
 

@@ -22,7 +22,10 @@ def stream(path: Path, seed: int, verdicts: dict[str, list[str]]) -> Path:
     for task, vs in verdicts.items():
         for i in reversed(range(len(vs))):
             lines.append(json.dumps({"task": task, "start_index": i, "seed": seed,
-                                     "verdict": vs[i]}))
+                                     "verdict": vs[i], "env": "maze2d-medium",
+                                     "method": "ltldog-s", "split": "val", "formula": "F p0",
+                                     "end": "true" if vs[i] == "satisfied" else "false",
+                                     "steps": 7, "settings": {"scale": 1.0}}))
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -45,3 +48,20 @@ def test_a_seed_given_twice_for_one_label_is_refused(tmp_path):
     a = stream(tmp_path / "a.jsonl", 0, {"t": ["satisfied"]})
     with pytest.raises(SystemExit, match="seed 0 already given"):
         plan_streams.table([("a", a), ("a", a)])
+
+
+def test_a_label_may_hold_an_equals_sign(tmp_path, capsys):
+    a = stream(tmp_path / "a.jsonl", 0, {"t": ["satisfied", "violated"]})
+    assert plan_streams.main(["--stream", f"ltldog-s (scale=3)={a}"]) == 0
+    assert "| ltldog-s (scale=3) | 2 | 1 | 50.0 [" in capsys.readouterr().out
+
+
+def test_csv_holds_one_plan_row_per_episode_in_the_episodes_columns(tmp_path):
+    from doppler_cli.evaluation.episodes import read_episodes
+
+    a = stream(tmp_path / "a.jsonl", 0, {"t": ["satisfied", "violated"]})
+    out = tmp_path / "e.csv.gz"
+    assert plan_streams.main(["--stream", f"x={a}", "--csv", str(out)]) == 0
+    rows = read_episodes(out)
+    assert [(r["start"], r["verdict"], r["mode"], r["label"]) for r in rows] == [
+        (0, "satisfied", "plan", "x"), (1, "violated", "plan", "x")]
