@@ -41,6 +41,10 @@ declare -gA CRITIC_FLAGS=([maze2d-medium/small]="--steps 12000 --option-labels"
 # tiny: short episodes (4 options) with the perturbation inside them, so a smoke run is quick.
 declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
+# LTLDoG-S's guidance scale on Maze2d-medium at the small preset: 1, re-derived for our score's
+# units and chosen on the validation episodes (BENCHMARKS.md, "Which run chose each setting"),
+# instead of the reference's 10; its rows are labelled ltldog-s (scale=1).
+declare -gA METHOD_PLAN_FLAGS=([ltldog-s/maze2d-medium/small]="--guide-scale 1")
 # The open-loop baselines' one plan is executed until its rows run out (plan's default); the
 # variant +hold executes it as the LTLDoG / Diffuser reference scripts do (plan
 # --open-loop-steps limit: tracked for the env's episode limit, the last waypoint held at rest

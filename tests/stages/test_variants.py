@@ -139,6 +139,22 @@ def test_maze2d_hold_variant_executes_the_baselines_plan_for_the_episode_limit(t
     assert r.code == 2 and "applies to diffuser ltldog-s ltldog-r only" in r.err, r.err
 
 
+def test_maze2d_medium_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_path):
+    """The small preset's Maze2d-medium ltldog-s (and its +hold variant) plans with the scale
+    chosen on validation; Maze2d-large, where no scale was measured, keeps the reference's."""
+    env, _ = fake_env(tmp_path)
+    for maze, want in (("maze2d-medium", "1"), ("maze2d-large", None)):
+        r = run(["bash", STAGES / "maze2d.sh", "--preset", "small", "--env", maze, "--methods",
+                 "ltldog-s ltldog-s+hold diffuser", "--splits", "test", "--out",
+                 tmp_path / maze, "--dry-run"], env=env)
+        assert r.code == 0, r.err
+        plans = {Path(value(c, "-o")).name: c for c in map(shlex.split, r.out.splitlines())
+                 if c[1] == "plan"}
+        assert value(plans["plans-ltldog-s-test.jsonl"], "--guide-scale") == want
+        assert value(plans["plans-ltldog-s+hold-test.jsonl"], "--guide-scale") == want
+        assert "--guide-scale" not in plans["plans-diffuser-test.jsonl"]
+
+
 def test_methods_all_includes_the_domains_variants(tmp_path):
     env, _ = fake_env(tmp_path)
     for script, want in (("pusht.sh", True), ("quadruped.sh", True), ("maze2d.sh", False)):
