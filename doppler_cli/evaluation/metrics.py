@@ -104,7 +104,10 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # with either are extra rows with their own label, never beside the paper's figures. The
 # long-horizon baselines' execution for the env's episode limit, holding the last waypoint
 # (plan --open-loop-steps limit), is the reference code's protocol behind their published
-# figures, so those rows stand beside them too.
+# figures, so those rows stand beside them too; so does their LTL guidance scale (plan
+# --guide-scale: LTLDoG-S's `scale`, LTLDoG-R's `guide_scale`), which the reference set for its
+# own score's units and which is re-derived for ours on validation episodes, as ζ is for
+# DOPPLER.
 # What the critic sees of an option, how its targets are bounded and whether its option reward
 # is computed rather than learned (train-critic --option-labels, --clip-target,
 # --known-reward: the function class of Q, the loss unchanged) are choices inside Algorithm 1,
@@ -112,8 +115,8 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # such a row is still the paper's method, named by its label. So is what of the start state
 # the option model is conditioned on (train-diffusion --inpaint: the full obs, or the position
 # only as in the official code): the paper says "conditioned on s_0" and leaves it open.
-DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "critic_inputs", "critic_target",
-                       "critic_reward", "inpaint")
+DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "scale", "guide_scale", "critic_inputs",
+                       "critic_target", "critic_reward", "inpaint")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

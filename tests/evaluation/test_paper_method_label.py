@@ -6,6 +6,7 @@ the paper's figures (DESIGN §7)."""
 from __future__ import annotations
 
 from doppler_cli.evaluation.metrics import method_label, paper_comparable
+from doppler_cli.planning.methods import get_method
 
 
 def test_the_paper_method_at_its_defaults_is_comparable():
@@ -30,6 +31,17 @@ def test_the_reference_execution_of_a_baseline_is_named_and_comparable():
     assert method_label("diffuser", settings) == "diffuser (open_loop_steps=limit)"
     assert paper_comparable("diffuser", settings)
     assert method_label("diffuser", {"m": 1, "open_loop_steps": "plan"}) == "diffuser"
+
+
+def test_a_baselines_guidance_scale_is_named_and_comparable():
+    """LTLDoG's guidance scale re-derived for our score's units (plan --guide-scale) is a
+    value the reference set for its own units: named, and beside the baseline's figure."""
+    for method, key in (("ltldog-s", "scale"), ("ltldog-r", "guide_scale")):
+        settings = {**get_method(method).settings(4, 1.0), key: 1.0}
+        assert method_label(method, settings) == f"{method} ({key}=1)"
+        assert paper_comparable(method, settings)
+    assert not paper_comparable("ltldog-s", {**get_method("ltldog-s").settings(4, 1.0),
+                                             "precision": "bfloat16"})
 
 
 def test_a_lower_precision_sampler_is_an_extra_row():
