@@ -30,10 +30,13 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from doppler_cli.evaluation.episodes import episode_verdict, write_episodes  # noqa: E402
+from doppler_cli.evaluation.episodes import (  # noqa: E402
+    COLUMNS,
+    episode_verdict,
+    satisfaction_table,
+    write_episodes,
+)
 from doppler_cli.evaluation.stats import bootstrap_rate, paired_difference  # noqa: E402
-
-Episodes = dict[int, dict[str, list[tuple[int, float]]]]
 
 
 def read_stream(path: Path) -> list[dict[str, Any]]:
@@ -42,20 +45,26 @@ def read_stream(path: Path) -> list[dict[str, Any]]:
     return [json.loads(x) for x in lines[1:] if x.strip()]
 
 
-def episodes_of(records: Sequence[dict[str, Any]]) -> Episodes:
-    """seed -> task -> [(start index, 1.0 satisfied / 0.0 not)]."""
-    out: Episodes = {}
-    for r in records:
-        value = 1.0 if r["verdict"] == "satisfied" else 0.0
-        out.setdefault(int(r["seed"]), {}).setdefault(str(r["task"]), []).append(
-            (int(r["start_index"]), value))
-    return out
-
-
-def ordered(eps: Episodes) -> dict[int, dict[str, list[float]]]:
-    """The values of each task in start-index order (how the statistics pair two sides)."""
-    return {s: {t: [v for _, v in sorted(vals)] for t, vals in tasks.items()}
-            for s, tasks in eps.items()}
+def rows_of(streams: Sequence[tuple[str, Path]]) -> list[dict[str, Any]]:
+    """One ``episodes.csv`` row per episode of every stream (``mode`` plan, ``label`` the
+    stream's), sorted as the report sorts them; each file read once. A seed given twice for
+    one label (by two --stream) stops the run."""
+    seen: dict[tuple[str, int], int] = {}  # (label, seed) -> the --stream that gave it
+    rows = []
+    for k, (label, path) in enumerate(streams):
+        for r in read_stream(path):
+            seed = int(r["seed"])
+            if seen.setdefault((label, seed), k) != k:
+                raise SystemExit(f"{path}: seed {seed} already given for {label!r}")
+            rows.append({"env": r["env"], "method": r["method"], "label": label,
+                         "condition": "nominal", "seed": seed,
+                         "split": str(r.get("split") or ""), "task": r["task"],
+                         "formula": r["formula"], "start": int(r["start_index"]),
+                         "mode": "plan", "verdict": episode_verdict(r["verdict"], r["end"]),
+                         "steps": int(r["steps"]),
+                         "settings": json.dumps(r.get("settings") or {}, sort_keys=True)})
+    rows.sort(key=lambda row: tuple(row[c] for c in COLUMNS))
+    return rows
 
 
 def _cell(est: Any, signed: bool = False) -> str:
@@ -65,46 +74,22 @@ def _cell(est: Any, signed: bool = False) -> str:
     return f"{f.format(100 * est.mean)} [{f.format(100 * est.low)}, {f.format(100 * est.high)}]"
 
 
-def table(streams: Sequence[tuple[str, Path]]) -> str:
-    """The markdown table of the streams, grouped by label in their first-seen order."""
-    groups: dict[str, Episodes] = {}
-    for label, path in streams:
-        eps = episodes_of(read_stream(path))
-        g = groups.setdefault(label, {})
-        for s, tasks in eps.items():
-            if s in g:
-                raise SystemExit(f"{path}: seed {s} already given for {label!r}")
-            g[s] = tasks
-    labels = list(groups)
-    ref = ordered(groups[labels[0]])
-    rows = ["| stream | episodes | seeds | planning sat. % [95% CI] | paired Δ to "
-            f"{labels[0]} [95% CI] |", "|---|---:|---:|---|---|"]
+def table(rows: Sequence[dict[str, Any]], labels: Sequence[str]) -> str:
+    """The markdown table of the episode rows, one line per label in ``labels``' order (the
+    first the reference), from the report's own per-episode table
+    (:func:`~doppler_cli.evaluation.episodes.satisfaction_table`)."""
+    groups: dict[str, dict[int, dict[str, list[float]]]] = {}
+    for key, seeds in satisfaction_table(rows).items():
+        groups.setdefault(key[1], {}).update(seeds)  # key[1]: the label
+    ref = groups[labels[0]]
+    lines = ["| stream | episodes | seeds | planning sat. % [95% CI] | paired Δ to "
+             f"{labels[0]} [95% CI] |", "|---|---:|---:|---|---|"]
     for label in labels:
-        eps = ordered(groups[label])
-        est = bootstrap_rate(eps)
+        eps = groups[label]
         pair = "reference" if label == labels[0] else _cell(paired_difference(eps, ref), True)
         n = sum(len(v) for tasks in eps.values() for v in tasks.values())
-        rows.append(f"| {label} | {n} | {len(eps)} | {_cell(est)} | {pair} |")
-    return "\n".join(rows)
-
-
-def csv_rows(streams: Sequence[tuple[str, Path]]) -> list[dict[str, Any]]:
-    """One ``episodes.csv`` row per episode of every stream (``mode`` plan), sorted as the
-    report sorts them."""
-    from doppler_cli.evaluation.episodes import COLUMNS
-
-    rows = []
-    for label, path in streams:
-        for r in read_stream(path):
-            rows.append({"env": r["env"], "method": r["method"], "label": label,
-                         "condition": "nominal", "seed": int(r["seed"]),
-                         "split": str(r.get("split") or ""), "task": r["task"],
-                         "formula": r["formula"], "start": int(r["start_index"]),
-                         "mode": "plan", "verdict": episode_verdict(r["verdict"], r["end"]),
-                         "steps": int(r["steps"]),
-                         "settings": json.dumps(r.get("settings") or {}, sort_keys=True)})
-    rows.sort(key=lambda row: tuple(row[c] for c in COLUMNS))
-    return rows
+        lines.append(f"| {label} | {n} | {len(eps)} | {_cell(bootstrap_rate(eps))} | {pair} |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,9 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not label or not path:
             ap.error(f"--stream {spec!r}: expected LABEL=PATH")
         streams.append((label, Path(path)))
-    print(table(streams))
+    rows = rows_of(streams)
+    print(table(rows, list(dict.fromkeys(label for label, _ in streams))))
     if args.csv is not None:
-        write_episodes(csv_rows(streams), args.csv)
+        write_episodes(rows, args.csv)
     return 0
 
 

@@ -36,7 +36,8 @@ def test_rates_pool_seeds_and_pair_by_start_index(tmp_path):
     a1 = stream(tmp_path / "a1.jsonl", 1, {"t1": [s, s], "t2": [v, v]})
     b0 = stream(tmp_path / "b0.jsonl", 0, {"t1": [s, s], "t2": [s, v]})
     b1 = stream(tmp_path / "b1.jsonl", 1, {"t1": [s, s], "t2": [v, s]})
-    out = plan_streams.table([("a", a0), ("a", a1), ("b", b0), ("b", b1)]).splitlines()
+    rows = plan_streams.rows_of([("a", a0), ("a", a1), ("b", b0), ("b", b1)])
+    out = plan_streams.table(rows, ["a", "b"]).splitlines()
     rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in out[2:]}
     # a: seed 0 1/4, seed 1 2/4 -> 37.5; b: 3/4 and 3/4 -> 75.0
     assert rows["a"][1:3] == ["8", "2"] and rows["a"][3].startswith("37.5 [")
@@ -47,7 +48,7 @@ def test_rates_pool_seeds_and_pair_by_start_index(tmp_path):
 def test_a_seed_given_twice_for_one_label_is_refused(tmp_path):
     a = stream(tmp_path / "a.jsonl", 0, {"t": ["satisfied"]})
     with pytest.raises(SystemExit, match="seed 0 already given"):
-        plan_streams.table([("a", a), ("a", a)])
+        plan_streams.rows_of([("a", a), ("a", a)])
 
 
 def test_a_label_may_hold_an_equals_sign(tmp_path, capsys):
