@@ -68,6 +68,10 @@ declare -gA PLAN_FLAGS=([tiny]="--max-options 4")
 declare -gA VARIANT_PLAN_FLAGS=([progress]="--option-select progress" [long]="--max-steps 600")
 declare -gA VARIANT_METHODS=([progress]="doppler doppler-iid" [long]="doppler")
 declare -gA PERTURB_FLAGS=([tiny]="--perturb-window 4:16")
+# LTLDoG-S's guidance scale at the small preset: 0.3, re-derived for our score's units and
+# chosen on the validation episodes (BENCHMARKS.md, "Which run chose each setting"), instead of
+# the reference's 10; its rows are labelled ltldog-s (scale=0.3).
+declare -gA METHOD_PLAN_FLAGS=([ltldog-s/pusht/small]="--guide-scale 0.3")
 # Extra task files planned beside train/test, e.g. the avoidance set (report split 'all'):
 #   PUSHT_EXTRA_TASKS="$TASKS_DIR/pusht-avoid.txt"
 PUSHT_EXTRA_TASKS=${PUSHT_EXTRA_TASKS:-}

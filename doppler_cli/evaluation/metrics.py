@@ -60,6 +60,7 @@ OPTIONAL_SETTINGS = {"value": "q1", "select": "critic", "open_loop_steps": "plan
                      "critic_reward": "learned",  # "known": Q = r_Ψ + (1 - end) H
                      "sampling_steps": 0,  # 0: all T reverse steps (plan --sampling-steps)
                      "inpaint": "obs",  # the option model's start conditioning
+                     "regressor": "classifier",  # LTLDoG-R's regressor target ("value")
                      "max_steps": 0}  # 0: the env's own step limit (a longer one is recorded)
 _META = ("task", "split", "formula", "seed", "start_index", "verdict", "end", "steps",
          "verdict_limit", "plan_verdict", "plan_end", "plan_steps", "plan_verdict_limit",
@@ -114,9 +115,11 @@ def method_label(method: str, settings: Mapping[str, Any]) -> str:
 # which the paper leaves open:
 # such a row is still the paper's method, named by its label. So is what of the start state
 # the option model is conditioned on (train-diffusion --inpaint: the full obs, or the position
-# only as in the official code): the paper says "conditioned on s_0" and leaves it open.
+# only as in the official code): the paper says "conditioned on s_0" and leaves it open. And
+# what LTLDoG-R's regressor learns (train-regressor --target: our classifier of the verdict,
+# or the continuous satisfaction value, as the LTLDoG reference trains it): either is LTLDoG-R.
 DEPLOYABLE_SETTINGS = ("zeta", "open_loop_steps", "scale", "guide_scale", "critic_inputs",
-                       "critic_target", "critic_reward", "inpaint")
+                       "critic_target", "critic_reward", "inpaint", "regressor")
 
 
 def paper_comparable(method: str, settings: Mapping[str, Any]) -> bool:

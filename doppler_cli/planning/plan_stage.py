@@ -105,6 +105,18 @@ def option_model_variant_settings(models: Models) -> dict[str, Any]:
     return {} if inpaint == "obs" else {"inpaint": inpaint}
 
 
+def regressor_variant_settings(models: Models) -> dict[str, Any]:
+    """The settings entry that names a satisfaction regressor trained on another target than
+    the default classifier (``train-regressor --target value``: LTLDoG-R as its reference
+    builds it, a regression of the continuous satisfaction value, guided by its value with the
+    early stop), so a report never pools its episodes with the classifier's: ``regressor:
+    value``; ``{}`` for the classifier or a method without a regressor (records as before)."""
+    if "regressor" not in models:
+        return {}
+    target = models["regressor"].model.config.target
+    return {} if target == "classifier" else {"regressor": target}
+
+
 def step_limit_setting(max_steps: int, default_steps: int) -> dict[str, Any]:
     """The settings entry that names a step limit longer than the env's own (``plan
     --max-steps`` / ``--max-options`` above what the planner resolves without them): more
@@ -312,6 +324,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             method_settings[guide_key] = float(s.guide_scale)
         method_settings.update(critic_variant_settings(models))
         method_settings.update(option_model_variant_settings(models))
+        method_settings.update(regressor_variant_settings(models))
         method_settings.update(step_limit_setting(config.max_steps, default_steps))
 
         specs: list[EpisodeSpec] = []

@@ -1,12 +1,17 @@
 """A plan records which critic variant ranked its options, so the report keeps the episodes of
-a label-reading or clipped-target critic apart from the default critic's."""
+a label-reading or clipped-target critic apart from the default critic's; likewise the option
+model's start conditioning and LTLDoG-R's regressor target."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 from doppler_cli.evaluation.metrics import method_label, paper_comparable
-from doppler_cli.planning.plan_stage import critic_variant_settings, option_model_variant_settings
+from doppler_cli.planning.plan_stage import (
+    critic_variant_settings,
+    option_model_variant_settings,
+    regressor_variant_settings,
+)
 
 
 def _critic(option_labels=None, training=None, known_reward=None, next_formula=False):
@@ -59,3 +64,18 @@ def test_an_option_model_conditioned_on_the_start_position_only_is_named():
     assert method_label("doppler-iid", settings) == "doppler-iid (inpaint=position)"
     # the paper leaves open what of s_0 conditions the options: still the paper's ablation row
     assert paper_comparable("doppler-iid", settings)
+
+
+def _regressor(target):
+    return SimpleNamespace(model=SimpleNamespace(config=SimpleNamespace(target=target)))
+
+
+def test_a_value_regressor_is_named_and_stays_ltldog_r():
+    assert regressor_variant_settings({"regressor": _regressor("classifier")}) == {}
+    assert regressor_variant_settings({"plan": object()}) == {}
+    settings = {"m": 1, "guide_scale": 50.0, "n_guide_steps": 10, "guide_off_last": 2,
+                **regressor_variant_settings({"regressor": _regressor("value")})}
+    assert settings["regressor"] == "value"
+    assert method_label("ltldog-r", settings) == "ltldog-r (regressor=value)"
+    # the LTLDoG reference's own construction of LTLDoG-R: beside the paper's figure
+    assert paper_comparable("ltldog-r", settings)

@@ -155,6 +155,20 @@ def test_maze2d_medium_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_p
         assert "--guide-scale" not in plans["plans-diffuser-test.jsonl"]
 
 
+def test_pusht_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_path):
+    """PushT's small-preset ltldog-s plans with the scale chosen on validation; ltldog-r and
+    the tiny preset keep plan's default."""
+    env, _ = fake_env(tmp_path)
+    for preset, want in (("small", "0.3"), ("tiny", None)):
+        r = run(["bash", STAGES / "pusht.sh", "--preset", preset, "--methods", "ltldog-s ltldog-r",
+                 "--splits", "test", "--out", tmp_path / preset, "--dry-run"], env=env)
+        assert r.code == 0, r.err
+        plans = {Path(value(c, "-o")).name: c for c in map(shlex.split, r.out.splitlines())
+                 if c[1] == "plan"}
+        assert value(plans["plans-ltldog-s-test.jsonl"], "--guide-scale") == want
+        assert "--guide-scale" not in plans["plans-ltldog-r-test.jsonl"]
+
+
 def test_methods_all_includes_the_domains_variants(tmp_path):
     env, _ = fake_env(tmp_path)
     for script, want in (("pusht.sh", True), ("quadruped.sh", True), ("maze2d.sh", False)):
