@@ -30,7 +30,12 @@ declare -gA PLAN_MODEL_FLAGS=([tiny]="--cross-episodes"
   [small]="--cross-episodes --batch-size 32 --steps 3000"
   [paper]="--cross-episodes --n-diffusion-steps 256 --batch-size 512 --steps 125000")
 declare -gA POLICY_HORIZON=([tiny]=16 [small]=16 [paper]=16)
-declare -gA DIFFUSION_FLAGS=() REGRESSOR_FLAGS=() ROLLOUT_FLAGS=()
+declare -gA DIFFUSION_FLAGS=() ROLLOUT_FLAGS=()
+# LTLDoG-R's regressor on Maze2d-medium at the small preset: the reference's regression of the
+# continuous satisfaction value (guided by its value, with the early stop), chosen over the
+# classifier on the validation episodes (BENCHMARKS.md, "Which run chose each setting"); its
+# rows are labelled ltldog-r (regressor=value).
+declare -gA REGRESSOR_FLAGS=([maze2d-medium/small]="--target value")
 # The Maze2d critic at the small preset, chosen on each maze's validation episodes
 # (BENCHMARKS.md, "Which run chose each setting"): 12,000 training steps, twice train-critic's
 # default, and --option-labels, the option's region labels beside its rows as the critic's

@@ -155,6 +155,18 @@ def test_maze2d_medium_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_p
         assert "--guide-scale" not in plans["plans-diffuser-test.jsonl"]
 
 
+def test_maze2d_medium_small_trains_ltldog_r_on_the_value_target_chosen_on_validation(tmp_path):
+    """The small preset's Maze2d-medium LTLDoG-R regressor regresses the satisfaction value
+    (the choice made on validation); Maze2d-large, not measured, keeps the classifier."""
+    env, _ = fake_env(tmp_path)
+    for maze, want in (("maze2d-medium", "value"), ("maze2d-large", None)):
+        r = run(["bash", STAGES / "maze2d.sh", "--preset", "small", "--env", maze, "--methods",
+                 "ltldog-r", "--splits", "test", "--out", tmp_path / maze, "--dry-run"], env=env)
+        assert r.code == 0, r.err
+        [reg] = [c for c in map(shlex.split, r.out.splitlines()) if c[1] == "train-regressor"]
+        assert value(reg, "--target") == want
+
+
 def test_pusht_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_path):
     """PushT's small-preset ltldog-s plans with the scale chosen on validation; ltldog-r and
     the tiny preset keep plan's default."""
