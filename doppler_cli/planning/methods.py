@@ -273,6 +273,9 @@ class Method(ABC):
     open_loop: ClassVar[bool] = False
     execution: ClassVar[str] = "track"
     default_m: ClassVar[int] = 4
+    # The settings key of the method's LTL guidance scale, which `plan --guide-scale` sets
+    # (None: the method has none, and refuses the flag).
+    guide_scale_setting: ClassVar[str | None] = None
 
     def horizon(self, models: Models) -> int:
         """Rows H of the trajectories :meth:`decide` returns (k + 1 for options)."""

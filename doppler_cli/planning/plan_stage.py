@@ -288,7 +288,7 @@ def prepare_plan(task_files: Sequence[str], env_id: str, models_dir: str | os.Pa
             raise InputError(f"--option-select {s.option_select}: method '{s.method}' does "
                              "not choose among options (doppler, doppler-iid and q-guidance "
                              "do)")
-        guide_key = getattr(meth, "guide_scale_setting", None)
+        guide_key = meth.guide_scale_setting
         if s.guide_scale is not None and guide_key is None:
             raise InputError(f"--guide-scale: method '{s.method}' has no LTL guidance scale "
                              "(ltldog-s and ltldog-r do)")

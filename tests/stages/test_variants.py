@@ -62,6 +62,15 @@ def plans_by_output(cmds: list[list[str]]) -> dict[str, list[str]]:
     return {Path(value(c, "-o")).name: c for c in cmds if c[0] == "plan"}
 
 
+def dry_run(tmp_path: Path, script: str, *args: object) -> list[list[str]]:
+    """The commands a stage script prints with --dry-run (the doppler command's words, as
+    :func:`commands` gives them), run with the fake doppler."""
+    env, _ = fake_env(tmp_path)
+    r = run(["bash", STAGES / script, *args, "--out", tmp_path / "out", "--dry-run"], env=env)
+    assert r.code == 0, r.err
+    return [c[1:] for c in map(shlex.split, r.out.splitlines()) if c and c[0] == env["DOPPLER"]]
+
+
 def trainings(cmds: list[list[str]]) -> list[list[str]]:
     return [c for c in cmds if c[0].startswith("train-")]
 
@@ -142,14 +151,10 @@ def test_maze2d_hold_variant_executes_the_baselines_plan_for_the_episode_limit(t
 def test_maze2d_medium_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_path):
     """The small preset's Maze2d-medium ltldog-s (and its +hold variant) plans with the scale
     chosen on validation; Maze2d-large, where no scale was measured, keeps the reference's."""
-    env, _ = fake_env(tmp_path)
     for maze, want in (("maze2d-medium", "1"), ("maze2d-large", None)):
-        r = run(["bash", STAGES / "maze2d.sh", "--preset", "small", "--env", maze, "--methods",
-                 "ltldog-s ltldog-s+hold diffuser", "--splits", "test", "--out",
-                 tmp_path / maze, "--dry-run"], env=env)
-        assert r.code == 0, r.err
-        plans = {Path(value(c, "-o")).name: c for c in map(shlex.split, r.out.splitlines())
-                 if c[1] == "plan"}
+        plans = plans_by_output(dry_run(
+            tmp_path / maze, "maze2d.sh", "--preset", "small", "--env", maze, "--methods",
+            "ltldog-s ltldog-s+hold diffuser", "--splits", "test"))
         assert value(plans["plans-ltldog-s-test.jsonl"], "--guide-scale") == want
         assert value(plans["plans-ltldog-s+hold-test.jsonl"], "--guide-scale") == want
         assert "--guide-scale" not in plans["plans-diffuser-test.jsonl"]
@@ -158,25 +163,19 @@ def test_maze2d_medium_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_p
 def test_maze2d_medium_small_trains_ltldog_r_on_the_value_target_chosen_on_validation(tmp_path):
     """The small preset's Maze2d-medium LTLDoG-R regressor regresses the satisfaction value
     (the choice made on validation); Maze2d-large, not measured, keeps the classifier."""
-    env, _ = fake_env(tmp_path)
     for maze, want in (("maze2d-medium", "value"), ("maze2d-large", None)):
-        r = run(["bash", STAGES / "maze2d.sh", "--preset", "small", "--env", maze, "--methods",
-                 "ltldog-r", "--splits", "test", "--out", tmp_path / maze, "--dry-run"], env=env)
-        assert r.code == 0, r.err
-        [reg] = [c for c in map(shlex.split, r.out.splitlines()) if c[1] == "train-regressor"]
+        [reg] = [c for c in dry_run(tmp_path / maze, "maze2d.sh", "--preset", "small", "--env",
+                                    maze, "--methods", "ltldog-r", "--splits", "test")
+                 if c[0] == "train-regressor"]
         assert value(reg, "--target") == want
 
 
 def test_pusht_small_plans_ltldog_s_at_its_validation_chosen_scale(tmp_path):
     """PushT's small-preset ltldog-s plans with the scale chosen on validation; ltldog-r and
     the tiny preset keep plan's default."""
-    env, _ = fake_env(tmp_path)
     for preset, want in (("small", "0.3"), ("tiny", None)):
-        r = run(["bash", STAGES / "pusht.sh", "--preset", preset, "--methods", "ltldog-s ltldog-r",
-                 "--splits", "test", "--out", tmp_path / preset, "--dry-run"], env=env)
-        assert r.code == 0, r.err
-        plans = {Path(value(c, "-o")).name: c for c in map(shlex.split, r.out.splitlines())
-                 if c[1] == "plan"}
+        plans = plans_by_output(dry_run(tmp_path / preset, "pusht.sh", "--preset", preset,
+                                        "--methods", "ltldog-s ltldog-r", "--splits", "test"))
         assert value(plans["plans-ltldog-s-test.jsonl"], "--guide-scale") == want
         assert "--guide-scale" not in plans["plans-ltldog-r-test.jsonl"]
 

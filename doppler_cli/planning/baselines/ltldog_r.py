@@ -162,8 +162,7 @@ class LtldogRMethod(LongHorizonMethod):
     (:class:`~.diffuser.LongHorizonMethod`'s execution; at scale 0 it is ``diffuser``)."""
 
     name: ClassVar[str] = "ltldog-r"
-    # The settings key of the guidance scale, which `plan --guide-scale` sets.
-    guide_scale_setting: ClassVar[str] = "guide_scale"
+    guide_scale_setting: ClassVar[str | None] = "guide_scale"
     summary: ClassVar[str] = ("LTLDoG-R: one long-horizon plan guided by a satisfaction "
                               "regressor on noisy trajectories (10 guide steps, scale 50; a "
                               "value regressor stops once its value is positive), open loop")

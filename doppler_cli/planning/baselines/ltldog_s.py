@@ -76,8 +76,7 @@ def ltl_guide(model: Any, score: LTLScore, formulas: Sequence[Formula]) -> Any:
 
 class LTLDoGSMethod(LongHorizonMethod):
     name: ClassVar[str] = "ltldog-s"
-    # The settings key of the guidance scale, which `plan --guide-scale` sets.
-    guide_scale_setting: ClassVar[str] = "scale"
+    guide_scale_setting: ClassVar[str | None] = "scale"
     summary: ClassVar[str] = ("LTLDoG-S: one long-horizon plan (plan.pt) by posterior "
                               "sampling with a differentiable LTL score, executed open loop")
 
